@@ -1,0 +1,358 @@
+"""Every message on the SELF-VLA bus, as a pydantic model (DESIGN.md section 4).
+
+Each model carries its schema name and version as class variables; the codec puts them on the wire.
+Models are frozen and strict about types, finite numbers and ranges, so a payload that validates is
+safe to act on. Times are the bridge's clock in seconds; ``seq`` increases per publisher.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import Enum
+from typing import Annotated, Any, ClassVar, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
+
+# The paper encodes the stop token in the gripper dimension with a value no gripper command takes.
+STOP_TOKEN = 255.0
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Seconds = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+Seq = Annotated[int, Field(ge=0)]
+Unit = Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+Joints = Annotated[list[Finite], Field(min_length=6, max_length=6)]
+Epoch = Annotated[int, Field(ge=0)]
+Name = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$")]
+
+# Sanity bounds of the wire format; the bridge enforces the cell's own (tighter) limits from config.
+MAX_POSITION_M = 5.0
+MAX_SERVO_STEP_M = 0.05
+MAX_SERVO_STEP_RAD = 0.5
+MAX_CHUNK_STEPS = 64
+MAX_PATH_WAYPOINTS = 256
+
+
+class Message(BaseModel):
+    """Base of every wire message."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid", strict=False, allow_inf_nan=False)
+    SCHEMA: ClassVar[str] = ""
+    VERSION: ClassVar[int] = 1
+
+
+def _check_pose(pose: list[float]) -> list[float]:
+    if any(abs(v) > MAX_POSITION_M for v in pose[:3]):
+        raise ValueError(f"position {pose[:3]} beyond {MAX_POSITION_M} m")
+    if math.sqrt(sum(v * v for v in pose[3:])) > 2.0 * math.pi:
+        raise ValueError("rotation vector longer than 2*pi")
+    return pose
+
+
+Pose = Annotated[list[Finite], Field(min_length=6, max_length=6), AfterValidator(_check_pose)]
+
+
+# --- robot -------------------------------------------------------------------------------------
+
+
+class RobotState(Message):
+    SCHEMA = "robot.state"
+    t: Seconds
+    seq: Seq
+    joints: Joints  # rad
+    joint_velocities: Joints  # rad/s
+    tcp_pose: Pose  # [x, y, z, rx, ry, rz] base frame, UR axis-angle
+    gripper_width: Annotated[float, Field(ge=0.0, le=0.2, allow_inf_nan=False)]  # m, measured gap
+    gripper_command: Unit  # 0 open .. 1 closed
+    object_detected: bool
+    motion: Literal["idle", "path", "servo", "stopping", "waiting_gripper", "estop"] = "idle"
+
+
+class CameraImage(Message):
+    SCHEMA = "robot.camera_image"
+    camera: Name
+    width: Annotated[int, Field(ge=8, le=4096)]
+    height: Annotated[int, Field(ge=8, le=4096)]
+    jpeg: Annotated[bytes, Field(min_length=4, max_length=8_000_000)]
+
+    @field_validator("jpeg")
+    @classmethod
+    def _is_jpeg(cls, v: bytes) -> bytes:
+        if v[:2] != b"\xff\xd8":
+            raise ValueError("image is not JPEG (missing SOI marker)")
+        return v
+
+
+class Observation(Message):
+    SCHEMA = "robot.obs"
+    t: Seconds
+    seq: Seq
+    state: RobotState
+    images: Annotated[list[CameraImage], Field(min_length=1, max_length=8)]
+
+
+class ServoChunk(Message):
+    """An action chunk: per step ``[dx, dy, dz, drx, dry, drz, g]`` (base-frame TCP delta, gripper in
+    [0, 1] or the stop token), each step reached after ``dt`` seconds."""
+
+    SCHEMA = "robot.cmd.servo"
+    source: Name
+    epoch: Epoch
+    obs_seq: Seq
+    dt: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
+    steps: Annotated[list[Annotated[list[Finite], Field(min_length=7, max_length=7)]],
+                     Field(min_length=1, max_length=MAX_CHUNK_STEPS)]
+
+    @field_validator("steps")
+    @classmethod
+    def _steps_in_range(cls, steps: list[list[float]]) -> list[list[float]]:
+        for i, s in enumerate(steps):
+            if math.sqrt(s[0] ** 2 + s[1] ** 2 + s[2] ** 2) > MAX_SERVO_STEP_M:
+                raise ValueError(f"step {i}: translation beyond {MAX_SERVO_STEP_M} m")
+            if math.sqrt(s[3] ** 2 + s[4] ** 2 + s[5] ** 2) > MAX_SERVO_STEP_RAD:
+                raise ValueError(f"step {i}: rotation beyond {MAX_SERVO_STEP_RAD} rad")
+            if not (0.0 <= s[6] <= 1.0 or s[6] == STOP_TOKEN):
+                raise ValueError(f"step {i}: gripper {s[6]} outside [0, 1] and not the stop token")
+        return steps
+
+
+class PathWaypoint(Message):
+    SCHEMA = "robot.path_waypoint"
+    pose: Pose  # base frame target
+    speed: Annotated[float, Field(gt=0.0, le=3.0, allow_inf_nan=False)]  # m/s tool speed
+    accel: Annotated[float, Field(gt=0.0, le=15.0, allow_inf_nan=False)]  # m/s^2
+    blend: Annotated[float, Field(ge=0.0, le=0.2, allow_inf_nan=False)]  # m, 0 = stop exactly
+    gripper: Unit | None = None  # gripper action executed on reaching this waypoint
+
+
+class PathCommand(Message):
+    SCHEMA = "robot.cmd.path"
+    source: Name
+    epoch: Epoch
+    path_id: Name
+    waypoints: Annotated[list[PathWaypoint], Field(min_length=1, max_length=MAX_PATH_WAYPOINTS)]
+
+
+class GripperCommand(Message):
+    SCHEMA = "robot.cmd.gripper"
+    source: Name
+    epoch: Epoch
+    position: Unit  # 0 open .. 1 closed
+    speed: Unit = 1.0
+    force: Unit = 0.5
+
+
+class StopCommand(Message):
+    SCHEMA = "robot.cmd.stop"
+    source: Name
+    epoch: Epoch
+    controlled: bool = True  # False: immediate (estop-like) hold
+    reason: Annotated[str, Field(max_length=200)] = ""
+
+
+class DropMonitorCommand(Message):
+    SCHEMA = "robot.cmd.drop_monitor"
+    source: Name
+    epoch: Epoch
+    armed: bool
+
+
+class MotionProgress(Message):
+    """Bridge -> skills: progress of the current path."""
+
+    SCHEMA = "robot.motion_progress"
+    t: Seconds
+    seq: Seq
+    path_id: Name
+    waypoint_index: Annotated[int, Field(ge=-1)]  # last waypoint reached, -1 before the first
+    total: Annotated[int, Field(ge=1)]
+    state: Literal["running", "done", "rejected", "stopped"]
+    reason: Annotated[str, Field(max_length=200)] = ""
+
+
+class DropEvent(Message):
+    SCHEMA = "robot.events.drop"
+    t: Seconds
+    seq: Seq
+    width_at_arm: Annotated[float, Field(ge=0.0, le=0.2, allow_inf_nan=False)]
+    width: Annotated[float, Field(ge=0.0, le=0.2, allow_inf_nan=False)]
+    reason: Annotated[str, Field(max_length=200)]
+
+
+class CommandRejected(Message):
+    """Bridge -> all: a motion command was refused (authority, limits, validation)."""
+
+    SCHEMA = "robot.events.rejected"
+    t: Seconds
+    seq: Seq
+    key: Annotated[str, Field(max_length=200)]
+    source: Annotated[str, Field(max_length=64)] = ""
+    reason: Annotated[str, Field(max_length=300)]
+
+
+# --- skills ------------------------------------------------------------------------------------
+
+
+class SkillInvoke(Message):
+    SCHEMA = "skills.invoke"
+    skill: Name
+    run: Literal["full", "resume"] = "full"
+    episode_id: Name
+    epoch: Epoch
+
+
+class SkillInvokeReply(Message):
+    SCHEMA = "skills.invoke_reply"
+    accepted: bool
+    reason: Annotated[str, Field(max_length=300)] = ""
+
+
+class SkillStatus(Message):
+    SCHEMA = "skills.status"
+    t: Seconds
+    seq: Seq
+    skill: Name
+    episode_id: Name
+    run: Literal["full", "resume"]
+    state: Literal["running", "grasp_ok", "done", "failed"]
+    waypoint_index: Annotated[int, Field(ge=-1)]
+    total: Annotated[int, Field(ge=0)]
+    reason: Annotated[str, Field(max_length=300)] = ""
+
+
+# --- policies ----------------------------------------------------------------------------------
+
+
+class StopTokenEvent(Message):
+    """The policy emitted the stop token (``planner/stop`` or ``corrector/stop``)."""
+
+    SCHEMA = "policy.stop"
+    source: Name
+    epoch: Epoch
+    obs_seq: Seq
+    gripper_value: Finite  # the decoded value that crossed the threshold
+    t: Seconds
+
+
+# --- supervisor --------------------------------------------------------------------------------
+
+
+class Mode(str, Enum):
+    IDLE = "idle"
+    PLANNER = "planner"
+    SKILL = "skill"
+    CORRECTOR = "corrector"
+    E2E = "e2e"
+    DONE = "done"
+    FAILED = "failed"
+    ESTOP = "estop"
+
+
+class ModeAnnouncement(Message):
+    """Control authority: only ``controller`` may command motion, and only with this ``epoch``."""
+
+    SCHEMA = "supervisor.mode"
+    mode: Mode
+    epoch: Epoch
+    controller: Name | None = None
+    episode_id: Annotated[str, Field(max_length=64)] = ""
+    t: Seconds
+
+
+class ControlRequest(Message):
+    SCHEMA = "supervisor.ctl_request"
+    command: Literal["run", "abort", "estop", "reset", "status"]
+    task: Literal["cpu", "ram"] | None = None
+    mode: Literal["selfvla", "e2e"] = "selfvla"
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class TimelineEntry(Message):
+    SCHEMA = "supervisor.timeline_entry"
+    mode: Mode
+    t_start: Seconds
+    t_end: Seconds | None = None
+    note: Annotated[str, Field(max_length=300)] = ""
+
+
+class EpisodeReport(Message):
+    SCHEMA = "supervisor.episode_report"
+    episode_id: Name
+    task: Literal["cpu", "ram"]
+    mode: Literal["selfvla", "e2e"]
+    planner: str
+    corrector: str
+    seed: int | None
+    approaching: bool
+    disassembly: bool
+    final_success: bool
+    duration_s: Seconds
+    ended_because: Annotated[str, Field(max_length=300)]
+    timeline: list[TimelineEntry]
+    corrector_attempts: Annotated[int, Field(ge=0)] = 0
+
+
+class ControlReply(Message):
+    SCHEMA = "supervisor.ctl_reply"
+    ok: bool
+    message: Annotated[str, Field(max_length=2000)] = ""
+    mode: Mode | None = None
+    epoch: Epoch | None = None
+    report: EpisodeReport | None = None
+
+
+# --- service introspection ---------------------------------------------------------------------
+
+
+class StatusQuery(Message):
+    SCHEMA = "admin.status_query"
+
+
+class ServiceStatus(Message):
+    SCHEMA = "admin.service_status"
+    service: Name
+    uptime_s: Seconds
+    received: Annotated[int, Field(ge=0)]
+    rejected: Annotated[int, Field(ge=0)]
+    rejected_by_reason: dict[str, int] = Field(default_factory=dict)
+    last_error: Annotated[str, Field(max_length=1000)] = ""
+    extra: dict[str, Any] = Field(default_factory=dict)
+
+
+# --- simulation only ---------------------------------------------------------------------------
+
+
+class GroundTruth(Message):
+    """Privileged simulation state for the scripted operator and evaluation; never fed to a policy."""
+
+    SCHEMA = "sim.truth"
+    t: Seconds
+    seq: Seq
+    task: Literal["cpu", "ram"]
+    flags: dict[str, bool]
+    component_pose: Pose
+    pregrasp_pose: Pose
+    pregrasp_tolerance_m: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+
+
+class Perturbation(Message):
+    SCHEMA = "sim.perturb"
+    kind: Literal["knock_out", "grasp_failure"]
+    at: Literal["now", "placement"] = "now"
+
+
+class SimReset(Message):
+    """Put the simulated cell in a fresh episode: task, placement split and seed."""
+
+    SCHEMA = "sim.reset"
+    task: Literal["cpu", "ram"]
+    split: Literal["paper8", "train", "test"] = "test"
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    RobotState, CameraImage, Observation, ServoChunk, PathWaypoint, PathCommand, GripperCommand,
+    StopCommand, DropMonitorCommand, MotionProgress, DropEvent, CommandRejected, SkillInvoke,
+    SkillInvokeReply, SkillStatus, StopTokenEvent, ModeAnnouncement, ControlRequest, TimelineEntry,
+    EpisodeReport, ControlReply, StatusQuery, ServiceStatus, GroundTruth, Perturbation, SimReset,
+)

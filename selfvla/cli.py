@@ -1,0 +1,96 @@
+"""``selfvla``: bring the cell up and down, run the demo, benchmarks and tools."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from schemas.errors import SelfVlaError
+
+
+def _cmd_up(args) -> int:
+    from selfvla.procman import CellProcesses
+
+    cell = CellProcesses.for_profile(args.profile, args.config)
+    cell.up(timeout_s=args.timeout)
+    print(f"cell up ({args.profile}); logs in {cell.run_dir / 'logs'}")
+    return 0
+
+
+def _cmd_down(args) -> int:
+    from selfvla.procman import CellProcesses
+
+    CellProcesses.for_profile(config=args.config).down()
+    print("cell down")
+    return 0
+
+
+def _cmd_ps(args) -> int:
+    from selfvla.procman import CellProcesses
+
+    print(CellProcesses.for_profile(config=args.config).ps())
+    return 0
+
+
+def _cmd_ctl(args) -> int:
+    from selfvla import ctl
+
+    return ctl.run_command(args)
+
+
+def _cmd_demo(args) -> int:
+    from selfvla.demo import run_demo
+
+    return run_demo(args)
+
+
+def _cmd_bench(args) -> int:
+    from selfvla import bench
+
+    result = {"codec": bench.bench_codec, "bus": bench.bench_bus}[args.what]()
+    print(json.dumps({args.what: result}, indent=None if args.json else 2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from selfvla import ctl
+
+    parser = argparse.ArgumentParser(prog="selfvla", description=__doc__)
+    sub = parser.add_subparsers(dest="cmd", required=True)
+    up = sub.add_parser("up", help="start every service under supervisord and wait until all are alive")
+    up.add_argument("--profile", choices=["sim", "ur"], default="sim")
+    up.add_argument("--config", help="cell config file (overrides the profile's)")
+    up.add_argument("--timeout", type=float, default=60.0)
+    up.set_defaults(fn=_cmd_up)
+    for name, fn, text in (("down", _cmd_down, "stop every service and supervisord"),
+                           ("ps", _cmd_ps, "list the cell's processes")):
+        p = sub.add_parser(name, help=text)
+        p.add_argument("--config")
+        p.set_defaults(fn=fn)
+    ctl_parser = sub.add_parser("ctl", help="the control CLI (same as selfvla-ctl)")
+    ctl.build_parser(ctl_parser)
+    ctl_parser.set_defaults(fn=_cmd_ctl)
+    demo = sub.add_parser("demo", help="the main job: bring the cell up, run one episode, bring it down")
+    demo.add_argument("--task", choices=["cpu", "ram"], default="cpu")
+    demo.add_argument("--json", action="store_true")
+    demo.add_argument("--config")
+    demo.set_defaults(fn=_cmd_demo)
+    bench = sub.add_parser("bench", help="benchmarks that print numbers")
+    bench.add_argument("what", choices=["codec", "bus"])
+    bench.add_argument("--json", action="store_true")
+    bench.set_defaults(fn=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except SelfVlaError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""Bring the cell up and down under supervisord (``selfvla up | down | ps``)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from schemas.errors import SelfVlaError
+from schemas.keys import SERVICES
+from selfvla.bus_client import wait_for_services
+from services.common.config import default_config_path, deploy_dir, load_config, repo_root
+
+
+class ProcessManagerError(SelfVlaError):
+    """supervisord could not be started, reached or stopped."""
+
+
+@dataclass(frozen=True)
+class CellProcesses:
+    config: Path  # the cell config file every service gets with --config
+    run_dir: Path  # socket, pid file and logs
+
+    @classmethod
+    def for_profile(cls, profile: str = "sim", config: str | None = None, run_dir: str | None = None):
+        cfg = Path(config).resolve() if config else default_config_path(profile)
+        run = Path(run_dir or os.environ.get("SELFVLA_RUN_DIR") or repo_root() / "run").resolve()
+        return cls(cfg, run)
+
+    @property
+    def conf_file(self) -> Path:
+        return deploy_dir() / "supervisord.conf"
+
+    @property
+    def pid_file(self) -> Path:
+        return self.run_dir / "supervisord.pid"
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(SELFVLA_RUN_DIR=str(self.run_dir), SELFVLA_CONFIG=str(self.config),
+                   SELFVLA_PYTHON=sys.executable, SELFVLA_REPO=str(repo_root()))
+        env.setdefault("MUJOCO_GL", "egl")
+        return env
+
+    def supervisorctl(self, *args: str, check: bool = False) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "supervisor.supervisorctl", "-c", str(self.conf_file), *args],
+                              env=self.env(), capture_output=True, text=True, check=check)
+
+    def supervisord_pid(self) -> int | None:
+        try:
+            pid = int(self.pid_file.read_text().strip())
+            os.kill(pid, 0)
+            return pid
+        except (OSError, ValueError):
+            return None
+
+    def up(self, timeout_s: float = 60.0) -> None:
+        (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        if self.supervisord_pid() is None:
+            result = subprocess.run([sys.executable, "-m", "supervisor.supervisord", "-c", str(self.conf_file)],
+                                    env=self.env(), capture_output=True, text=True)
+            if result.returncode != 0:
+                raise ProcessManagerError(f"supervisord failed to start: {result.stderr.strip()}")
+        else:
+            self.supervisorctl("start", "cell:*")
+        missing = wait_for_services(load_config(self.config), list(SERVICES), timeout_s)
+        if missing:
+            raise ProcessManagerError(
+                f"services not alive after {timeout_s:.0f} s: {', '.join(missing)} "
+                f"(logs in {self.run_dir / 'logs'})")
+
+    def service_pids(self) -> dict[str, int]:
+        pids = {}
+        for line in self.supervisorctl("status").stdout.splitlines():
+            parts = line.split()
+            if len(parts) >= 4 and parts[1] == "RUNNING" and parts[2] == "pid":
+                pids[parts[0].split(":")[-1]] = int(parts[3].rstrip(","))
+        return pids
+
+    def down(self, timeout_s: float = 30.0) -> None:
+        pid = self.supervisord_pid()
+        if pid is None:
+            return
+        children = list(self.service_pids().values())
+        self.supervisorctl("shutdown")
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and any(_alive(p) for p in [pid, *children]):
+            time.sleep(0.1)
+        leftovers = [p for p in [pid, *children] if _alive(p)]
+        for p in leftovers:  # supervisord did not stop them in time: do not leave anything behind
+            os.kill(p, signal.SIGKILL)
+        if leftovers:
+            raise ProcessManagerError(f"had to SIGKILL processes {leftovers} that outlived shutdown")
+
+    def ps(self) -> str:
+        if self.supervisord_pid() is None:
+            return "cell is down (supervisord not running)"
+        return self.supervisorctl("status").stdout.rstrip()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except OSError:
+        return False
+    try:  # a zombie child of ours counts as gone
+        waited, _ = os.waitpid(pid, os.WNOHANG)
+        return waited == 0
+    except ChildProcessError:
+        return True

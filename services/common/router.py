@@ -1,0 +1,40 @@
+"""The cell's Zenoh router: a Python session in router mode (no zenohd binary needed).
+
+On a single host it is the one fixed loopback endpoint where services, the control CLI and a user's
+own tools meet; on a multi-host cell it runs on the robot host and every service is its client.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+
+import zenoh
+
+from services.common.config import load_config
+from services.common.logs import log_event, setup_logging
+from services.common.session import zenoh_config
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m services.common.router")
+    parser.add_argument("--config", help="cell config file (YAML)")
+    args = parser.parse_args(argv)
+    log = setup_logging("router")
+    cell = load_config(args.config)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    session = zenoh.open(zenoh_config(cell, "router"))
+    log_event(log, logging.INFO, "router listening", endpoint=cell.zenoh.endpoint, zid=str(session.zid()))
+    stop.wait()
+    session.close()
+    log_event(log, logging.INFO, "router stopped")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,243 @@
+"""The service runtime every SELF-VLA process shares.
+
+A :class:`Service` owns nothing but its wiring: typed subscriptions and queryables whose Zenoh handlers
+are channels (no work runs in a Zenoh callback), a liveliness token ``alive/<service>``, a status
+queryable, counters of received and rejected messages, and one loop that drains the channels and calls
+the service's handlers and ``tick``. The service classes do not care whether they share a process or
+a session with other services.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar
+
+import zenoh
+
+from schemas import codec
+from schemas.errors import DecodeError
+from schemas.keys import Keys
+from schemas.messages import Message, ServiceStatus, StatusQuery
+from services.common.config import CellConfig, Frozen, load_config
+from services.common.logs import log_event, setup_logging
+from services.common.session import open_session
+
+Handler = Callable[[str, Message], None]
+QueryHandler = Callable[[Message], Message]
+
+
+class RuntimeConfig(Frozen):
+    # Sleep of the service loop when no message was waiting (s): bounds added latency.
+    idle_sleep_s: float = 0.0005
+    # Capacity of each subscription's ring channel; the oldest sample is dropped beyond it.
+    channel_capacity: int = 64
+
+
+@dataclass
+class Counters:
+    received: int = 0
+    rejected_by_reason: Counter = field(default_factory=Counter)
+    last_error: str = ""
+
+    @property
+    def rejected(self) -> int:
+        return sum(self.rejected_by_reason.values())
+
+
+@dataclass
+class _Subscription:
+    key: str
+    schemas: tuple[type[Message], ...]
+    handler: Handler
+    subscriber: Any
+
+
+@dataclass
+class _Queryable:
+    key: str
+    schema: type[Message]
+    handler: QueryHandler
+    queryable: Any
+    counted: bool  # introspection queries do not count as received traffic
+
+
+class Service:
+    """Base of the five services. Subclasses set ``name``, declare wiring in ``__init__`` and may
+    override :meth:`tick` (called every loop turn) and :meth:`status_extra`."""
+
+    name: ClassVar[str] = "service"
+
+    def __init__(self, session: zenoh.Session, cell: CellConfig, runtime: RuntimeConfig | None = None):
+        self.session = session
+        self.cell = cell
+        self.keys: Keys = cell.keys
+        self.runtime = runtime or RuntimeConfig()
+        self.log = logging.getLogger(self.name)
+        self.counters = Counters()
+        self.started = time.monotonic()
+        self._subs: list[_Subscription] = []
+        self._queryables: list[_Queryable] = []
+        self._publishers: dict[str, Any] = {}
+        self._logged_kinds: set[tuple[str, str]] = set()
+        self._token: Any = None
+        self.serve(self.keys.service_status(self.name), StatusQuery, self._status_reply, counted=False)
+
+    # --- wiring ----------------------------------------------------------------------------------
+
+    def subscribe(self, key: str, *schemas: type[Message], handler: Handler, capacity: int | None = None) -> None:
+        channel = zenoh.handlers.RingChannel(capacity or self.runtime.channel_capacity)
+        self._subs.append(_Subscription(key, schemas, handler, self.session.declare_subscriber(key, channel)))
+
+    def serve(self, key: str, schema: type[Message], handler: QueryHandler, counted: bool = True) -> None:
+        queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(32))
+        self._queryables.append(_Queryable(key, schema, handler, queryable, counted))
+
+    def publish(self, key: str, message: Message) -> None:
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            publisher = self._publishers[key] = self.session.declare_publisher(key)
+        publisher.put(codec.encode(message))
+
+    # --- bad input ---------------------------------------------------------------------------------
+
+    def reject(self, key: str, kind: str, reason: str) -> None:
+        """Count and log (once per key and kind) an input that will not be acted on."""
+        self.counters.rejected_by_reason[kind] += 1
+        self.counters.last_error = f"{key}: {kind}: {reason}"
+        if (key, kind) not in self._logged_kinds:
+            self._logged_kinds.add((key, kind))
+            log_event(self.log, logging.WARNING, "rejected input", key=key, kind=kind, reason=reason)
+
+    # --- loop --------------------------------------------------------------------------------------
+
+    def poll(self) -> int:
+        """Drain every channel once; returns the number of messages handled."""
+        handled = 0
+        for sub in self._subs:
+            while (sample := sub.subscriber.try_recv()) is not None:
+                handled += 1
+                self._dispatch(str(sample.key_expr), sample.payload.to_bytes(), sub)
+        for q in self._queryables:
+            while (query := q.queryable.try_recv()) is not None:
+                handled += 1
+                self._answer(query, q)
+        return handled
+
+    def _dispatch(self, key: str, payload: bytes, sub: _Subscription) -> None:
+        try:
+            message = codec.decode(payload, *sub.schemas)
+        except DecodeError as exc:
+            self.reject(key, exc.kind, exc.reason)
+            return
+        self.counters.received += 1
+        self._guarded(key, sub.handler, key, message)
+
+    def _answer(self, query: Any, q: _Queryable) -> None:
+        key = str(query.key_expr)
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else codec.encode(q.schema())
+            request = codec.decode(payload, q.schema)
+        except DecodeError as exc:
+            self.reject(key, exc.kind, exc.reason)
+            query.reply_err(f"{exc.kind}: {exc.reason}")
+            query.drop()
+            return
+        except Exception as exc:  # a schema without defaults cannot stand for an empty query
+            self.reject(key, "invalid", f"empty query: {exc}")
+            query.reply_err("empty query")
+            query.drop()
+            return
+        self.counters.received += q.counted
+        reply = self._guarded(key, q.handler, request)
+        if reply is not None:
+            query.reply(q.key, codec.encode(reply))
+        else:
+            query.reply_err("internal error, see the service log")
+        query.drop()
+
+    def _guarded(self, key: str, fn: Callable, *args):
+        """A handler's bug must not take the service down: count it, log it, keep running."""
+        try:
+            return fn(*args)
+        except Exception as exc:
+            self.counters.rejected_by_reason["handler_error"] += 1
+            self.counters.last_error = f"{key}: {type(exc).__name__}: {exc}"
+            self.log.exception("handler failed", extra={"fields": {"key": key}})
+            return None
+
+    def tick(self, now: float) -> None:
+        """Periodic work of the service; called every loop turn with ``time.monotonic()``."""
+
+    def announce(self) -> None:
+        """Declare the liveliness token: the service is wired and about to serve."""
+        if self._token is None:
+            self._token = self.session.liveliness().declare_token(self.keys.alive(self.name))
+
+    def run(self, stop: threading.Event) -> None:
+        self.announce()
+        while not stop.is_set():
+            handled = self.poll()
+            self._guarded("tick", self.tick, time.monotonic())
+            if not handled:
+                time.sleep(self.runtime.idle_sleep_s)
+
+    def start_thread(self) -> tuple[threading.Thread, threading.Event]:
+        """Run the loop in a thread (for in-process integration tests)."""
+        stop = threading.Event()
+        thread = threading.Thread(target=self.run, args=(stop,), name=self.name, daemon=True)
+        thread.start()
+        return thread, stop
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.subscriber.undeclare()
+        for q in self._queryables:
+            q.queryable.undeclare()
+        for pub in self._publishers.values():
+            pub.undeclare()
+        if self._token is not None:
+            self._token.undeclare()
+            self._token = None
+
+    # --- status ------------------------------------------------------------------------------------
+
+    def status_extra(self) -> dict[str, Any]:
+        return {}
+
+    def status(self) -> ServiceStatus:
+        return ServiceStatus(
+            service=self.name, uptime_s=time.monotonic() - self.started, received=self.counters.received,
+            rejected=self.counters.rejected, rejected_by_reason=dict(self.counters.rejected_by_reason),
+            last_error=self.counters.last_error[:1000], extra=self.status_extra())
+
+    def _status_reply(self, _query: Message) -> ServiceStatus:
+        return self.status()
+
+
+def run_main(service_cls: type[Service], argv: list[str] | None = None) -> int:
+    """``python -m services.<name> --config FILE``: open the session, run until SIGTERM/SIGINT."""
+    parser = argparse.ArgumentParser(prog=f"python -m services.{service_cls.name}")
+    parser.add_argument("--config", help="cell config file (YAML); default: built-in single-host sim")
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    log = setup_logging(service_cls.name, args.log_level)
+    cell = load_config(args.config)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    session = open_session(cell, "service")
+    try:
+        service = service_cls(session, cell)
+        log_event(log, logging.INFO, "service started", cell=cell.cell)
+        service.run(stop)
+        service.close()
+    finally:
+        session.close()
+    log_event(log, logging.INFO, "service stopped")
+    return 0

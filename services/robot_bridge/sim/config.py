@@ -1,0 +1,47 @@
+"""Typed, frozen configuration of the simulated cell."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+RenderMode = Literal["collision", "visual"]
+
+
+class SimConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # Physics (set once at scene level; the vendored models' own options are overridden).
+    timestep: float = Field(0.002, gt=0.0, le=0.01)  # s per physics step
+    impratio: float = Field(10.0, ge=1.0)  # friction-to-normal impedance ratio; stops grasp creep (menagerie #235)
+    noslip_iterations: int = Field(0, ge=0)  # 0 = off; 3 removes the residual creep at ~-30 % speed
+    solver_iterations: int = Field(50, ge=1)  # Newton iterations per step
+    pad_condim: int = Field(4, ge=3)  # 4 adds torsional friction at the pads so thin plates do not pivot
+
+    # Arm control.
+    ik_damping: float = Field(1e-3, gt=0.0)  # damped least squares lambda (rad / m units)
+    ik_iterations_per_call: int = Field(4, ge=1)  # warm-started iterations while tracking a moving target
+    ik_max_iterations: int = Field(60, ge=1)  # iterations allowed for a far jump before declaring failure
+    ik_position_tolerance: float = Field(2e-4, gt=0.0)  # m, converged when below
+    ik_orientation_tolerance: float = Field(2e-3, gt=0.0)  # rad, converged when below
+    ik_max_step: float = Field(0.2, gt=0.0)  # rad, largest joint change per IK iteration
+    servo_velocity_gain: float = Field(0.2, ge=0.0)  # kv/kp of the Menagerie UR5e position servos
+    gravity_compensation: bool = True  # cancel gravity on arm and gripper bodies (qfrc through actuators)
+
+    # Gripper.
+    gripper_ctrl_max: float = Field(255.0, gt=0.0)  # actuator ctrl at command 1.0 (fully closed)
+    gripper_empty_width: float = Field(0.0015, ge=0.0)  # m, pad gap below this = closed on nothing
+    gripper_closed_command: float = Field(0.5, ge=0.0, le=1.0)  # commands above this count as "closing"
+
+    # Rendering.
+    image_width: int = Field(256, ge=16)  # default render width (pixels)
+    image_height: int = Field(256, ge=16)  # default render height (pixels)
+    render_mode: RenderMode = "collision"  # collision geoms only (fast) or visual meshes
+    wrist_fovy_deg: float = Field(58.0, gt=10.0, lt=170.0)  # vertical field of view, RealSense D435i-like
+    side_fovy_deg: float = Field(45.0, gt=10.0, lt=170.0)  # vertical field of view of the fixed side camera
+    wrist_incline_deg: float = Field(30.0, ge=0.0, le=80.0)  # camera tilt from the approach axis toward the fingers
+
+    # Perturbations.
+    knock_out_force: float = Field(6.0, gt=0.0)  # N, default push used by knock_out()
+    knock_out_duration: float = Field(0.3, gt=0.0)  # s

@@ -1,0 +1,1 @@
+"""One module per disassembly task: fixture geometry, ground truth, pre-grasp and reference skill."""

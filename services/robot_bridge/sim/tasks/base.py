@@ -1,0 +1,139 @@
+"""What every task provides to the cell: fixture construction, placement, ground truth, the pre-grasp
+pose where a skill starts, and the reference (scripted, ground-truth) skill."""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from geometry import pose as P
+
+from ..errors import SimError
+from ..frames import fixture_pose
+from ..placements import Placement
+
+# Far away from the board and both cameras: where an inactive task's fixture waits.
+PARK_XY = (-1.5, 1.5)
+
+
+class Waypoint(BaseModel):
+    """One skill waypoint in the UR moveL convention."""
+
+    model_config = ConfigDict(frozen=True)
+
+    pose: tuple[float, float, float, float, float, float]  # absolute TCP target, base frame
+    speed: float = Field(gt=0.0)  # m/s along the path
+    accel: float = Field(gt=0.0)  # m/s^2
+    blend: float = Field(ge=0.0)  # m, blend radius into the next segment
+    gripper: float | None = Field(default=None, ge=0.0, le=1.0)  # None: leave; 0 open .. 1 closed, after arriving
+
+    def as_dict(self) -> dict:
+        return {
+            "pose": np.array(self.pose),
+            "speed": self.speed,
+            "accel": self.accel,
+            "blend": self.blend,
+            "gripper": self.gripper,
+        }
+
+
+class ReferenceSkill(BaseModel):
+    """A scripted skill: extraction waypoints ``[0, place_start)`` are rigid relative to the pre-grasp
+    pose (identical for every placement in the pre-grasp frame); ``[place_start, end)`` are absolute."""
+
+    model_config = ConfigDict(frozen=True)
+
+    waypoints: tuple[Waypoint, ...]
+    pick_index: int  # the waypoint whose gripper action picks the component up; a grasp check follows it
+    place_start: int  # first absolute (placement) waypoint; a resume starts here
+
+    def as_dicts(self) -> list[dict]:
+        return [w.as_dict() for w in self.waypoints]
+
+    def relative_poses(self, pregrasp: np.ndarray) -> list[np.ndarray]:
+        """Extraction waypoints expressed in the pre-grasp TCP frame (what a skill library records)."""
+        return [P.relative(pregrasp, np.array(w.pose)) for w in self.waypoints[: self.place_start]]
+
+
+@dataclass(frozen=True)
+class PregraspTolerance:
+    """The region around the nominal pre-grasp pose from which the reference skill succeeds."""
+
+    position_mm: float  # radius in the horizontal plane
+    yaw_deg: float
+
+
+@dataclass
+class GraspContacts:
+    """Which pads touch the component (filled by the cell from the contact list)."""
+
+    left: bool = False
+    right: bool = False
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def both(self) -> bool:
+        return self.left and self.right
+
+
+class Task(abc.ABC):
+    """A disassembly task. ``build`` adds its bodies to the spec; ``bind`` resolves ids after compile."""
+
+    name: str
+    component_body: str
+    tolerance: PregraspTolerance
+
+    @abc.abstractmethod
+    def build(self, spec: mujoco.MjSpec) -> None: ...
+
+    @abc.abstractmethod
+    def bind(self, model: mujoco.MjModel) -> None: ...
+
+    @abc.abstractmethod
+    def place(self, model: mujoco.MjModel, data: mujoco.MjData, placement: Placement | None) -> None:
+        """Move the fixture to ``placement`` (None: park it) and reset its joints and component."""
+
+    @abc.abstractmethod
+    def truth(self, model: mujoco.MjModel, data: mujoco.MjData, grasp: GraspContacts) -> dict: ...
+
+    @abc.abstractmethod
+    def pregrasp_pose(self, placement: Placement) -> np.ndarray: ...
+
+    @abc.abstractmethod
+    def reference_skill(self, placement: Placement) -> ReferenceSkill: ...
+
+    @property
+    def pregrasp_tolerance(self) -> PregraspTolerance:
+        return self.tolerance
+
+
+def placement_frame(placement: Placement | None, board_top: float) -> np.ndarray:
+    """Fixture frame pose (6,) for a placement; a parked fixture goes far from the work area."""
+    if placement is None:
+        return fixture_pose(PARK_XY[0], PARK_XY[1], board_top, 0.0)
+    return fixture_pose(placement.x, placement.y, board_top, np.deg2rad(placement.yaw_deg))
+
+
+def set_free_body(model: mujoco.MjModel, data: mujoco.MjData, joint_id: int, pose: np.ndarray) -> None:
+    """Initial state of a free body at reset (qpos of its free joint; zero velocity)."""
+    adr = model.jnt_qposadr[joint_id]
+    data.qpos[adr : adr + 3] = pose[:3]
+    data.qpos[adr + 3 : adr + 7] = P.rotvec_to_quat(pose[3:6])
+    vadr = model.jnt_dofadr[joint_id]
+    data.qvel[vadr : vadr + 6] = 0.0
+
+
+def set_static_body(model: mujoco.MjModel, body_id: int, frame: np.ndarray) -> None:
+    """Put a (joint-less, world-child) fixture root at ``frame``; done only at reset, never mid-episode."""
+    if model.body_parentid[body_id] != 0:
+        raise SimError(f"fixture body {body_id} is not a child of the world")
+    model.body_pos[body_id] = frame[:3]
+    model.body_quat[body_id] = P.rotvec_to_quat(frame[3:6])
+
+
+def body_pose(data: mujoco.MjData, body_id: int) -> np.ndarray:
+    return np.concatenate([data.xpos[body_id], P.quat_to_rotvec(data.xquat[body_id])])

@@ -1,0 +1,72 @@
+import msgpack
+import numpy as np
+
+from schemas import codec
+from schemas.examples import servo_chunk
+from schemas.keys import SERVICES
+from schemas.messages import ControlReply, ControlRequest, Mode, ServiceStatus, StatusQuery
+from selfvla.bus_client import alive_services, query
+from services.corrector.service import CorrectorService
+from services.planner.service import PlannerService
+from services.robot_bridge.service import BridgeService
+from services.skills.service import SkillsService
+from services.supervisor.service import SupervisorService
+
+from .conftest import wait_until
+
+ALL = (BridgeService, SkillsService, SupervisorService, PlannerService, CorrectorService)
+
+
+def _status(session, cell, name) -> ServiceStatus:
+    return query(session, cell.keys.service_status(name), StatusQuery(), ServiceStatus, 2.0)
+
+
+def test_all_services_alive_and_report(session, cell, run_services):
+    run_services(*ALL)
+    assert wait_until(lambda: alive_services(session, cell) == set(SERVICES))
+    for name in SERVICES:
+        st = _status(session, cell, name)
+        assert st.service == name and st.uptime_s >= 0 and st.rejected == 0
+
+
+def test_bridge_rejects_garbage_and_nan_and_stays_alive(session, cell, run_services):
+    (bridge,) = run_services(BridgeService)
+    key = cell.keys.cmd_servo
+    rng = np.random.default_rng(1)
+    session.put(key, rng.integers(0, 256, 300, dtype=np.uint8).tobytes())
+    body = servo_chunk(2).model_dump()
+    body["steps"][0][0] = float("nan")
+    session.put(key, msgpack.packb(["robot.cmd.servo", 1, body], use_bin_type=True))
+    session.put(key, msgpack.packb(["robot.cmd.servo", 9, body], use_bin_type=True))
+    session.put(key, codec.encode(StatusQuery()))
+    assert wait_until(lambda: bridge.counters.rejected >= 4)
+    st = _status(session, cell, "robot_bridge")
+    assert st.rejected == 4
+    assert st.rejected_by_reason == {"malformed": 1, "invalid": 1, "wrong_version": 1, "unexpected_schema": 1}
+    assert "robot/cmd/servo" in st.last_error
+    assert bridge.accepted == 0
+
+
+def test_motion_without_authority_is_refused(session, cell, run_services):
+    bridge, supervisor = run_services(BridgeService, SupervisorService)
+    assert wait_until(lambda: bridge.mode is not None)
+    session.put(cell.keys.cmd_servo, codec.encode(servo_chunk(4)))  # planner has no authority in idle
+    assert wait_until(lambda: bridge.counters.rejected_by_reason.get("no_authority") == 1)
+    assert bridge.accepted == 0
+
+
+def test_estop_and_reset_bump_the_epoch(session, cell, run_services):
+    (supervisor,) = run_services(SupervisorService)
+    ctl = cell.keys.supervisor_ctl
+    r1 = query(session, ctl, ControlRequest(command="estop"), ControlReply, 2.0)
+    assert r1.ok and r1.mode is Mode.ESTOP
+    r2 = query(session, ctl, ControlRequest(command="reset"), ControlReply, 2.0)
+    assert r2.ok and r2.mode is Mode.IDLE and r2.epoch > r1.epoch
+
+
+def test_status_query_with_garbage_is_rejected_not_fatal(session, cell, run_services):
+    (skills,) = run_services(SkillsService)
+    replies = list(session.get(cell.keys.service_status("skills"), payload=b"\x00\x01junk", timeout=2.0))
+    assert replies and replies[0].err is not None
+    assert wait_until(lambda: skills.counters.rejected == 1)
+    assert _status(session, cell, "skills").rejected == 1

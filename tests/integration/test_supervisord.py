@@ -1,0 +1,77 @@
+"""The real processes under supervisord: up, status, SIGKILL one service, see it dead, then restarted."""
+
+import os
+import signal
+import socket
+import time
+
+import pytest
+import yaml
+import zenoh
+
+from schemas.keys import SERVICES
+from selfvla.bus_client import cell_status, tool_session
+from selfvla.procman import CellProcesses
+from services.common.config import deploy_dir, load_config
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def cell_procs(tmp_path):
+    zen = deploy_dir() / "zenoh"
+    config = {
+        "cell": "citest",
+        "zenoh": {"endpoint": f"tcp/127.0.0.1:{_free_port()}",
+                  "service_file": str(zen / "single-host-peer.json5"),
+                  "router_file": str(zen / "single-host-router.json5"),
+                  "tool_file": str(zen / "tool-client.json5")},
+        "services": {"robot_bridge": {"backend": "sim"}},
+    }
+    path = tmp_path / "cell.yaml"
+    path.write_text(yaml.safe_dump(config))
+    procs = CellProcesses.for_profile(config=str(path), run_dir=str(tmp_path / "run"))
+    yield procs
+    procs.down()
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return False
+    except OSError:
+        return True
+
+
+def test_up_status_kill_restart_down(cell_procs):
+    cell_procs.up(timeout_s=90)
+    cell = load_config(cell_procs.config)
+    pids = cell_procs.service_pids()
+    assert set(SERVICES) | {"router"} <= set(pids)
+    with tool_session(cell) as session:
+        status = cell_status(session, cell)
+        assert status["ok"], status
+        events = session.liveliness().declare_subscriber(cell.keys.alive("planner"), zenoh.handlers.FifoChannel(16))
+        os.kill(pids["planner"], signal.SIGKILL)
+        kinds = []
+        deadline = time.monotonic() + 60
+        while len(kinds) < 2 and time.monotonic() < deadline:
+            sample = events.try_recv()
+            if sample is None:
+                time.sleep(0.02)
+                continue
+            kinds.append(sample.kind)
+        assert kinds == [zenoh.SampleKind.DELETE, zenoh.SampleKind.PUT], kinds
+        assert cell_status(session, cell)["services"]["planner"]["alive"]
+    deadline = time.monotonic() + 30
+    while "planner" not in (new_pids := cell_procs.service_pids()) and time.monotonic() < deadline:
+        time.sleep(0.2)  # supervisord says STARTING until startsecs has passed
+    assert new_pids["planner"] != pids["planner"]
+    everything = list(new_pids.values()) + [cell_procs.supervisord_pid()]
+    cell_procs.down()
+    assert all(_gone(p) for p in everything)
+    assert cell_procs.supervisord_pid() is None
