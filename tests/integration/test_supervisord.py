@@ -5,10 +5,12 @@ import signal
 import socket
 import time
 
+import msgpack
 import pytest
 import yaml
 import zenoh
 
+from schemas.examples import servo_chunk
 from schemas.keys import SERVICES
 from selfvla.bus_client import cell_status, tool_session
 from selfvla.procman import CellProcesses
@@ -55,6 +57,16 @@ def test_up_status_kill_restart_down(cell_procs):
     with tool_session(cell) as session:
         status = cell_status(session, cell)
         assert status["ok"], status
+        # bad input from another process: random bytes and a NaN action on the bridge's command key
+        session.put(cell.keys.cmd_servo, bytes(range(256)) * 3)
+        body = servo_chunk(2).model_dump()
+        body["steps"][1][2] = float("nan")
+        session.put(cell.keys.cmd_servo, msgpack.packb(["robot.cmd.servo", 1, body], use_bin_type=True))
+        deadline = time.monotonic() + 20
+        while (bridge := cell_status(session, cell)["services"]["robot_bridge"])["rejected"] < 2:
+            assert time.monotonic() < deadline, bridge
+            time.sleep(0.1)
+        assert bridge["alive"] and bridge["rejected_by_reason"] == {"malformed": 1, "invalid": 1}
         events = session.liveliness().declare_subscriber(cell.keys.alive("planner"), zenoh.handlers.FifoChannel(16))
         os.kill(pids["planner"], signal.SIGKILL)
         kinds = []
