@@ -15,16 +15,13 @@ from .config import SimConfig
 from .frames import look_at_xyaxes
 from .tasks.base import Task
 
+ARM_PREFIX = "ur5e/"
 GRIPPER_PREFIX = "gripper/"
-ARM_JOINTS = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "elbow_joint",
-    "wrist_1_joint",
-    "wrist_2_joint",
-    "wrist_3_joint",
+ARM_JOINTS = tuple(
+    ARM_PREFIX + n
+    for n in ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
 )
-ARM_ACTUATORS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+ARM_ACTUATORS = tuple(ARM_PREFIX + n for n in ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"))
 GRIPPER_ACTUATOR = GRIPPER_PREFIX + "fingers_actuator"
 GRIPPER_BASE_BODY = GRIPPER_PREFIX + "base"
 LEFT_PADS = (GRIPPER_PREFIX + "left_pad1", GRIPPER_PREFIX + "left_pad2")
@@ -115,10 +112,10 @@ def _add_robot(scene: mujoco.MjSpec, config: SimConfig) -> None:
         _set_options(spec, config)  # identical options: attach has nothing to reconcile
         for key in list(spec.keys):
             spec.delete(key)
-    arm.site("attachment_site").attach_body(gripper.worldbody.first_body(), GRIPPER_PREFIX, "")
     # The Menagerie base body is rotated 180 deg about z; undo it so world frame == robot base frame.
     mount = scene.worldbody.add_frame(quat=[0.0, 0.0, 0.0, 1.0])
-    mount.attach_body(arm.body("base"), "", "")
+    mount.attach_body(arm.body("base"), ARM_PREFIX, "")
+    scene.site(ARM_PREFIX + "attachment_site").attach_body(gripper.worldbody.first_body(), GRIPPER_PREFIX, "")
 
     gripper_base = scene.body(GRIPPER_BASE_BODY)
     gripper_base.add_site(name=TCP_SITE, pos=[0.0, 0.0, TCP_OFFSET], size=[0.004], rgba=[1, 0, 0, 0.5], group=5)
@@ -128,7 +125,7 @@ def _add_robot(scene: mujoco.MjSpec, config: SimConfig) -> None:
             type=mujoco.mjtEq.mjEQ_JOINT,
             name1=f"{GRIPPER_PREFIX}{side}_follower_joint",
             name2=f"{GRIPPER_PREFIX}{side}_spring_link_joint",
-            data=np.array([0.0, -1.0, 0.0, 0.0, 0.0] + [0.0] * 6),
+            data=np.array([0.0, -1.0, 0.0, 0.0, 0.0] + [0.0] * 7),
             solref=[0.005, 1.0],
             solimp=[0.95, 0.99, 0.001, 0.5, 2.0],
         )
@@ -150,7 +147,7 @@ def _add_robot(scene: mujoco.MjSpec, config: SimConfig) -> None:
 
 def _style_robot(scene: mujoco.MjSpec, config: SimConfig) -> None:
     for body in scene.worldbody.find_all(mujoco.mjtObj.mjOBJ_BODY):
-        is_robot = body.name in ("base",) or body.name.endswith("_link") or body.name.startswith(GRIPPER_PREFIX)
+        is_robot = body.name.startswith((ARM_PREFIX, GRIPPER_PREFIX))
         if not is_robot:
             continue
         if config.gravity_compensation:

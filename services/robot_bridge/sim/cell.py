@@ -1,0 +1,232 @@
+"""The simulated disassembly cell: one compiled MuJoCo model with both task fixtures (the inactive
+one parked away from the board), arm and gripper control, ground truth, cameras, perturbations."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from geometry import pose as P
+
+from . import frames
+from .arm import ArmController
+from .config import SimConfig
+from .errors import SceneError, SimError
+from .placements import Placement
+from .render import CameraRenderer
+from .scene import (
+    GRIPPER_ACTUATOR,
+    LEFT_PADS,
+    PAD_GAP_SENSOR,
+    RIGHT_PADS,
+    SIDE_CAMERA,
+    TCP_SITE,
+    WRIST_CAMERA,
+    build_spec,
+)
+from .tasks.base import GraspContacts, Task
+from .tasks.cpu import CpuTask
+from .tasks.ram import RamTask
+
+TaskName = Literal["cpu", "ram"]
+CameraName = Literal["wrist", "side"]
+
+# Menagerie's "home" keyframe seeds the IK for our home: TCP 30 cm above the board centre, pointing down.
+_SEED_Q = np.array([-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
+HOME_TCP = frames.tool_down(frames.fixture_pose(0.10, -0.45, 0.0, 0.0), [0.0, 0.0, 0.30])
+HOME_JOINT_SPEED = 0.8  # rad/s, largest joint speed of home()
+SETTLE_TIME = 0.3  # s of physics after reset so contacts settle before anything moves
+_STALL_SPEED = 0.05  # rad/s of the gripper driver joint: slower counts as stalled
+
+
+@dataclass
+class _Push:
+    body: int
+    force: np.ndarray  # (3,) N, base frame
+    until: float  # sim time
+
+
+class SimCell:
+    def __init__(self, config: SimConfig | None = None):
+        self.config = config or SimConfig()
+        self._tasks: dict[str, Task] = {"cpu": CpuTask(), "ram": RamTask()}
+        self.model = build_spec(self.config, list(self._tasks.values())).compile()
+        self.data = mujoco.MjData(self.model)
+        for task in self._tasks.values():
+            task.bind(self.model)
+        self._arm = ArmController(self.model, self.config)
+        self._gripper_act = self.model.actuator(GRIPPER_ACTUATOR).id
+        self._gripper_driver_dof = self.model.joint("gripper/right_driver_joint").dofadr[0]
+        self._gap_adr = self.model.sensor(PAD_GAP_SENSOR).adr[0]
+        self._tcp = self.model.site(TCP_SITE).id
+        self._left_pads = {self.model.geom(n).id for n in LEFT_PADS}
+        self._right_pads = {self.model.geom(n).id for n in RIGHT_PADS}
+        self._renderer = CameraRenderer(self.model, (WRIST_CAMERA, SIDE_CAMERA))
+        home, ok = self._arm.solve(HOME_TCP, _SEED_Q)
+        if not ok:
+            raise SceneError("home pose unreachable")
+        self.home_q = home
+        self._task: Task = self._tasks["ram"]
+        self._placement: Placement | None = None
+        self._gripper_cmd = 0.0
+        self._pushes: list[_Push] = []
+        self._fail_next_grasp = False  # armed by induce_grasp_failure(), fires at the next close
+        self._failure_pending = False  # the close happened: push the component out once it leaves its seat
+
+    # --- episode ---------------------------------------------------------------------------------
+
+    def reset(self, task: TaskName, placement: Placement) -> None:
+        if task not in self._tasks:
+            raise SimError(f"unknown task {task!r}; have {sorted(self._tasks)}")
+        mujoco.mj_resetData(self.model, self.data)
+        for name, t in self._tasks.items():
+            t.place(self.model, self.data, placement if name == task else None)
+        self._task, self._placement = self._tasks[task], placement
+        self._arm.set_state(self.data, self.home_q)
+        self._arm.hold(self.home_q)
+        self._pushes.clear()
+        self._fail_next_grasp = False
+        self._failure_pending = False
+        self.set_gripper(0.0)
+        mujoco.mj_forward(self.model, self.data)
+        self.step(int(round(SETTLE_TIME / self.config.timestep)))
+
+    @property
+    def time(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def task(self) -> Task:
+        return self._task
+
+    @property
+    def placement(self) -> Placement | None:
+        return self._placement
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self._arm.apply(self.data)
+            self._apply_pushes()
+            mujoco.mj_step(self.model, self.data)
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warning counters that fired (name -> count); empty in a healthy run."""
+        return {
+            mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.data.warning) if w.number > 0
+        }
+
+    # --- arm -------------------------------------------------------------------------------------
+
+    def tcp_pose(self) -> np.ndarray:
+        d = self.data
+        return np.concatenate([d.site_xpos[self._tcp], P.matrix_to_rotvec(d.site_xmat[self._tcp].reshape(3, 3))])
+
+    def joint_positions(self) -> np.ndarray:
+        return self._arm.joint_positions(self.data)
+
+    def joint_velocities(self) -> np.ndarray:
+        return self._arm.joint_velocities(self.data)
+
+    def set_tcp_target(self, pose: np.ndarray, velocity: np.ndarray | None = None) -> bool:
+        """IK to ``pose`` (6,); False (and the arm holds its last target) when unreachable."""
+        return self._arm.set_tcp_target(pose, self.time, velocity)
+
+    def set_joint_target(self, q: np.ndarray, qd: np.ndarray | None = None) -> bool:
+        return self._arm.set_joint_target(q, qd)
+
+    def home(self, timeout_s: float = 10.0) -> bool:
+        """Move (physically, by stepping) to the home joint configuration at a bounded joint speed."""
+        start = self._arm.q_target.copy()
+        span = float(np.max(np.abs(self.home_q - start)))
+        duration = max(span / HOME_JOINT_SPEED, self.config.timestep)
+        t0 = self.time
+        while self.time - t0 < min(duration, timeout_s):
+            s = (self.time - t0) / duration
+            self._arm.set_joint_target(start + (self.home_q - start) * s, (self.home_q - start) / duration)
+            self.step()
+        self._arm.hold(self.home_q)
+        self.step(int(round(SETTLE_TIME / self.config.timestep)))
+        return bool(np.max(np.abs(self.joint_positions() - self.home_q)) < 1e-2)
+
+    # --- gripper ---------------------------------------------------------------------------------
+
+    def set_gripper(self, command: float) -> None:
+        """0 open .. 1 closed (position command of the 2F-85)."""
+        command = float(np.clip(command, 0.0, 1.0))
+        if self._fail_next_grasp and command >= self.config.gripper_closed_command:
+            self._fail_next_grasp = False
+            self._failure_pending = True
+        self._gripper_cmd = command
+        self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
+
+    def gripper_command(self) -> float:
+        return self._gripper_cmd
+
+    def gripper_width(self) -> float:
+        """True gap between the pads, m (geomdist sensor)."""
+        return float(max(self.data.sensordata[self._gap_adr], 0.0))
+
+    def object_detected(self) -> bool:
+        """Commanded closed but stalled with the pads apart: something is between them."""
+        closing = self._gripper_cmd >= self.config.gripper_closed_command
+        stalled = abs(self.data.qvel[self._gripper_driver_dof]) < _STALL_SPEED
+        return bool(closing and stalled and self.gripper_width() > self.config.gripper_empty_width)
+
+    # --- ground truth ----------------------------------------------------------------------------
+
+    def truth(self) -> dict:
+        return self._task.truth(self.model, self.data, self._grasp_contacts())
+
+    def pregrasp_pose(self) -> np.ndarray:
+        if self._placement is None:
+            raise SimError("reset() first")
+        return self._task.pregrasp_pose(self._placement)
+
+    def _grasp_contacts(self) -> GraspContacts:
+        comp = self._task.component_geoms
+        contacts = GraspContacts()
+        for c in self.data.contact[: self.data.ncon]:
+            pair = {int(c.geom1), int(c.geom2)}
+            if pair & comp:
+                contacts.left |= bool(pair & self._left_pads)
+                contacts.right |= bool(pair & self._right_pads)
+        return contacts
+
+    # --- cameras ---------------------------------------------------------------------------------
+
+    def render(self, camera: CameraName, width: int | None = None, height: int | None = None) -> np.ndarray:
+        """RGB image (H, W, 3) uint8 of the wrist or side camera."""
+        w = width or self.config.image_width
+        h = height or self.config.image_height
+        return self._renderer.render(self.data, camera, w, h, self.config.render_mode)
+
+    def close(self) -> None:
+        self._renderer.close()
+
+    # --- perturbations ---------------------------------------------------------------------------
+
+    def knock_out(self, force_n: float | None = None, duration_s: float | None = None) -> None:
+        """Push the component out of the fingers along the tool's approach axis (out past the tips)."""
+        force = self.config.knock_out_force if force_n is None else force_n
+        duration = self.config.knock_out_duration if duration_s is None else duration_s
+        approach = self.data.site_xmat[self._tcp].reshape(3, 3)[:, 2]
+        body = self.model.body(self._task.component_body).id
+        self._pushes.append(_Push(body=body, force=force * approach, until=self.time + duration))
+
+    def induce_grasp_failure(self) -> None:
+        """The next grasp fails: once the component leaves its seat in the fingers, it is pushed out."""
+        self._fail_next_grasp = True
+
+    def _apply_pushes(self) -> None:
+        if self._failure_pending and self._task.out_of_seat(self.data):
+            self._failure_pending = False
+            self.knock_out()
+        xfrc = self.data.xfrc_applied
+        for push in self._pushes:
+            xfrc[push.body, :3] = 0.0
+        self._pushes = [p for p in self._pushes if p.until > self.time]
+        for push in self._pushes:
+            xfrc[push.body, :3] += push.force
