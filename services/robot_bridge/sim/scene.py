@@ -32,9 +32,11 @@ WRIST_CAMERA = "wrist"
 SIDE_CAMERA = "side"
 
 # The pinch point of the 2F-85, 145 mm from its base along the approach axis: between the pads
-# when closed. Measured: the fingertips travel 13.2 mm along the approach axis over the stroke.
+# when closed. Measured (lowest point of the pad boxes along the approach axis, below the TCP):
+# 4.5 mm fully open, 13 mm at 58 mm width, 17.6 mm closed: the tips travel 13.1 mm over the stroke.
 TCP_OFFSET = 0.145
-FINGERTIP_TRAVEL = 0.0132
+FINGERTIP_BELOW_TCP_OPEN = 0.0045
+FINGERTIP_BELOW_TCP_CLOSED = 0.0176
 
 TABLE_SIZE = (0.6, 0.6, 0.02)  # half extents, m; the table top is the z = 0 plane of the base frame
 TABLE_CENTER = (0.15, -0.35)

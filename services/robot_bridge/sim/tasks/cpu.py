@@ -23,13 +23,15 @@ from geometry import pose as P
 
 from .. import frames
 from ..placements import Placement
-from ..scene import BOARD_TOP_Z
+from ..scene import BOARD_TOP_Z, FINGERTIP_BELOW_TCP_CLOSED
 from .base import GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
 from .tray import Tray
 
 _BOX = mujoco.mjtGeom.mjGEOM_BOX
 MM = 1e-3
 STEEL = 7800.0  # kg/m^3 for lever and bracket
+# Stiff contacts like the gripper pads: a servoed arm pushing on a blocked part must not squeeze through.
+HARD_CONTACT = dict(solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0])
 
 CPU_HALF = (20 * MM, 20 * MM, 3 * MM)
 CPU_MASS = 0.03
@@ -39,7 +41,8 @@ WALL_THICKNESS = 4 * MM
 CLEARANCE = 0.5 * MM
 NOTCH_HALF = 16 * MM  # half width of the finger notches in the +-y walls (pads are 22 mm wide)
 
-BRACKET_HINGE = (-26 * MM, 0.0, 7.3 * MM)
+BRACKET_HINGE = (-26 * MM, 0.0, 7.8 * MM)
+BRACKET_HALF_THICKNESS = 1.5 * MM  # plates span z = 6.3 .. 9.3 mm: 1.5 mm under the lever bar
 BRACKET_OPEN_LIMIT = np.deg2rad(115.0)
 BRACKET_DAMPING = 0.002
 BRACKET_OPEN_ANGLE = np.deg2rad(75.0)  # truth: open enough for the CPU to leave
@@ -47,7 +50,7 @@ BRACKET_OPEN_ANGLE = np.deg2rad(75.0)  # truth: open enough for the CPU to leave
 LEVER_PIVOT = (31 * MM, -34 * MM, 12.8 * MM)
 LEVER_OUT_LIMIT = np.deg2rad(9.0)
 LEVER_OUT_DAMPING = 0.01
-LEVER_OUT_FRICTIONLOSS = 0.003  # N m: keeps the lever where the finger left it
+LEVER_OUT_FRICTIONLOSS = 0.08  # N m: keeps the lever where the finger left it (~1 N at the paddle)
 LEVER_DOWN_LIMIT = np.deg2rad(-3.0)
 LEVER_OPEN_LIMIT = np.deg2rad(100.0)
 LEVER_SPRING = 0.06  # N m / rad, rest at the open limit: ~0.1 N m against the hook
@@ -57,22 +60,24 @@ LEVER_UNLOCKED_ANGLE = np.deg2rad(45.0)
 HOOK_Y = (32 * MM, 40 * MM)
 HOOK_LIP_DEPTH = 1.0 * MM
 
-# Reference skill geometry (fixture frame, TCP positions). The closed fingertips are 9.4 mm below the
-# TCP; on a 40 mm part they are 7.3 mm below it (they travel along the approach axis while closing).
-CLOSED_TIP_BELOW_TCP = 9.4 * MM
-PREGRASP = (0.0, 0.0, 60 * MM)
-PADDLE_PRESS = (31.5 * MM, 53 * MM, 14.8 * MM + CLOSED_TIP_BELOW_TCP - 3 * MM)
-PADDLE_PUSH_OUT = 11 * MM
+# Reference skill geometry (fixture frame, TCP positions). The closed fingertips are 17.6 mm below the
+# TCP; on a 40 mm part ~15.5 mm (they travel along the approach axis while closing).
+PREGRASP = (0.0, 0.0, 70 * MM)
+CLEAR_Z = 65 * MM  # TCP height for moves between the lever, the bracket and the CPU (tips above the fin)
+PADDLE_TOP = 14.8 * MM
+PADDLE_PRESS_DEPTH = 2.5 * MM
+PADDLE_PRESS = (31.5 * MM, 53 * MM, PADDLE_TOP + FINGERTIP_BELOW_TCP_CLOSED - PADDLE_PRESS_DEPTH)
+PADDLE_PUSH_OUT = 12 * MM
 SLIDE_OFF_Y = 77 * MM
-FIN_PUSH_START = (61 * MM, 0.0, 23.4 * MM)
+FIN_PUSH_START = (61 * MM, 0.0, 31 * MM)  # tips at z = 13.4 mm, finger 2 mm off the fin
 FIN_ARC_END_DEG = 108.0
 FIN_ARC_POINTS = 5
 CPU_PRECLOSE = 0.35  # gripper command: pads ~52 mm apart, clear of the walls, inside the notches
-CPU_GRASP_Z = 8.6 * MM  # TCP: fingertips 1.3 mm above the board once closed on the CPU
+CPU_GRASP_Z = 17 * MM  # TCP: fingertips ~1.5 mm above the board once closed on the CPU
 CPU_LIFT_Z = 45 * MM
 TRANSIT_Z = 0.15  # base frame
 TRAY = Tray(name="cpu_tray", center=(0.40, -0.55))
-PLACE_TCP_ABOVE_FLOOR = 12 * MM
+PLACE_TCP_ABOVE_FLOOR = 22 * MM  # CPU ~4 mm above the tray floor when released
 OUT_OF_SEAT_HEIGHT = WALL_HEIGHT + 3 * MM  # CPU bottom above this: out of the cavity
 
 SLOW = dict(speed=0.02, accel=0.5, blend=0.0001)
@@ -93,7 +98,7 @@ class CpuTask(Task):
         self._build_lever(socket)
         cpu = spec.worldbody.add_body(name=self.component_body)
         cpu.add_freejoint(name="cpu_free")
-        cpu.add_geom(name="cpu_plate", type=_BOX, size=list(CPU_HALF), mass=CPU_MASS, rgba=[0.75, 0.7, 0.3, 1], friction=list(CPU_FRICTION))
+        cpu.add_geom(name="cpu_plate", type=_BOX, size=list(CPU_HALF), mass=CPU_MASS, rgba=[0.75, 0.7, 0.3, 1], friction=list(CPU_FRICTION), **HARD_CONTACT)
         TRAY.build(spec)
 
     @staticmethod
@@ -102,11 +107,11 @@ class CpuTask(Task):
         t, h = WALL_THICKNESS / 2.0, WALL_HEIGHT / 2.0
         rgba = [0.15, 0.15, 0.15, 1]
         for sx in (-1, 1):  # full walls on the +-x sides
-            socket.add_geom(type=_BOX, size=[t, inner + 2 * t, h], pos=[sx * (inner + t), 0, h], rgba=rgba)
+            socket.add_geom(type=_BOX, size=[t, inner + 2 * t, h], pos=[sx * (inner + t), 0, h], rgba=rgba, **HARD_CONTACT)
         seg = (inner - NOTCH_HALF) / 2.0
         for sx in (-1, 1):  # corner segments on the +-y sides, leaving the finger notches open
             for sy in (-1, 1):
-                socket.add_geom(type=_BOX, size=[seg, t, h], pos=[sx * (NOTCH_HALF + seg), sy * (inner + t), h], rgba=rgba)
+                socket.add_geom(type=_BOX, size=[seg, t, h], pos=[sx * (NOTCH_HALF + seg), sy * (inner + t), h], rgba=rgba, **HARD_CONTACT)
 
     @staticmethod
     def _build_hook(socket: mujoco.MjsBody) -> None:
@@ -114,14 +119,15 @@ class CpuTask(Task):
         yc, hy = (y0 + y1) / 2.0, (y1 - y0) / 2.0
         rgba = [0.6, 0.6, 0.65, 1]
         bar_top = LEVER_PIVOT[2] + 2 * MM
-        socket.add_geom(name="cpu_hook_post", type=_BOX, size=[2 * MM, hy, bar_top / 2.0], pos=[24 * MM, yc, bar_top / 2.0], rgba=rgba)
-        socket.add_geom(name="cpu_hook_top", type=_BOX, size=[6.4 * MM, hy, 1.5 * MM], pos=[28.4 * MM + 1.0 * MM, yc, bar_top + 1.5 * MM], rgba=rgba)
+        socket.add_geom(name="cpu_hook_post", type=_BOX, size=[2 * MM, hy, bar_top / 2.0], pos=[24 * MM, yc, bar_top / 2.0], rgba=rgba, **HARD_CONTACT)
+        socket.add_geom(name="cpu_hook_top", type=_BOX, size=[6.4 * MM, hy, 1.5 * MM], pos=[28.4 * MM + 1.0 * MM, yc, bar_top + 1.5 * MM], rgba=rgba, **HARD_CONTACT)
         socket.add_geom(
             name="cpu_hook_lip",
             type=_BOX,
             size=[0.75 * MM, hy, HOOK_LIP_DEPTH / 2.0],
             pos=[35.05 * MM, yc, bar_top - HOOK_LIP_DEPTH / 2.0],
             rgba=rgba,
+            **HARD_CONTACT,
         )
 
     @staticmethod
@@ -132,7 +138,7 @@ class CpuTask(Task):
         )
         rgba = [0.7, 0.72, 0.75, 1]
         hx = -BRACKET_HINGE[0]
-        # (centre x, centre y, half x, half y) of the 1 mm-thick-half plates, fixture coordinates.
+        # (centre x, centre y, half x, half y) of the plates, fixture coordinates, mm.
         plates = (
             (-20.5, 0.0, 3.5, 24.0),  # back bar
             (20.5, 0.0, 3.5, 24.0),  # front bar
@@ -141,8 +147,8 @@ class CpuTask(Task):
             (36.0, 0.0, 12.0, 10.0),  # front tab, under the lever bar
         )
         for cx, cy, sx, sy in plates:
-            bracket.add_geom(type=_BOX, size=[sx * MM, sy * MM, 1 * MM], pos=[cx * MM + hx, cy * MM, 0.0], density=STEEL, rgba=rgba)
-        fin_z0, fin_z1 = 8.3 * MM, 30 * MM
+            bracket.add_geom(type=_BOX, size=[sx * MM, sy * MM, BRACKET_HALF_THICKNESS], pos=[cx * MM + hx, cy * MM, 0.0], density=STEEL, rgba=rgba, **HARD_CONTACT)
+        fin_z0, fin_z1 = BRACKET_HINGE[2] + BRACKET_HALF_THICKNESS, 30 * MM
         bracket.add_geom(
             name="cpu_bracket_fin",
             type=_BOX,
@@ -150,6 +156,7 @@ class CpuTask(Task):
             pos=[44 * MM + hx, 0.0, (fin_z0 + fin_z1) / 2.0 - BRACKET_HINGE[2]],
             density=STEEL,
             rgba=[0.8, 0.3, 0.3, 1],
+            **HARD_CONTACT,
         )
 
     @staticmethod
@@ -177,9 +184,9 @@ class CpuTask(Task):
             armature=1e-5,
         )
         rgba = [0.85, 0.85, 0.9, 1]
-        lever.add_geom(name="cpu_lever_bar", type=_BOX, size=[3 * MM, 39 * MM, 2 * MM], pos=[0, 39 * MM, 0], density=STEEL, rgba=rgba)
-        lever.add_geom(name="cpu_lever_paddle", type=_BOX, size=[12 * MM, 9 * MM, 2 * MM], pos=[3 * MM, 87 * MM, 0], density=STEEL, rgba=rgba)
-        lever.add_geom(name="cpu_lever_ridge", type=_BOX, size=[1.5 * MM, 9 * MM, 1.5 * MM], pos=[13.5 * MM, 87 * MM, 3.5 * MM], density=STEEL, rgba=[0.9, 0.2, 0.2, 1])
+        lever.add_geom(name="cpu_lever_bar", type=_BOX, size=[3 * MM, 39 * MM, 2 * MM], pos=[0, 39 * MM, 0], density=STEEL, rgba=rgba, **HARD_CONTACT)
+        lever.add_geom(name="cpu_lever_paddle", type=_BOX, size=[12 * MM, 9 * MM, 2 * MM], pos=[3 * MM, 87 * MM, 0], density=STEEL, rgba=rgba, **HARD_CONTACT)
+        lever.add_geom(name="cpu_lever_ridge", type=_BOX, size=[1.5 * MM, 9 * MM, 1.5 * MM], pos=[13.5 * MM, 87 * MM, 3.5 * MM], density=STEEL, rgba=[0.9, 0.2, 0.2, 1], **HARD_CONTACT)
 
     def bind(self, model: mujoco.MjModel) -> None:
         self._socket = model.body("cpu_socket").id
@@ -233,8 +240,8 @@ class CpuTask(Task):
             return tuple(frames.tool_down(frame, [x, y, z]))
 
         px, py, pz = PADDLE_PRESS
-        press_top = pz + 3 * MM
-        above = 45 * MM
+        press_top = pz + PADDLE_PRESS_DEPTH
+        above = CLEAR_Z
         wps = [
             Waypoint(pose=at(*PREGRASP), gripper=1.0, **MEDIUM),  # 0 close: the fingertips become a pusher
             Waypoint(pose=at(px, py, above), **FAST),  # 1 above the lever paddle

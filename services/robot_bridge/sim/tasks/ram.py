@@ -32,9 +32,9 @@ TOWER_HEIGHT = 0.026  # tall enough that fingers 10 mm off along the slot land o
 TOWER_HALF_WIDTH = 0.0085  # across the slot
 SLOT_FRICTION = (1.0, 0.005, 0.0001)  # above the pads' 0.6-0.7: a one-sided push cannot drag it up
 
-# TCP height in the fixture frame at grasp. The fingertips sit 3.7 mm above the TCP when open and
-# 9.4 mm below it when closed (13.2 mm travel), so closing brings the tips to 3.5 mm above the rails.
-GRASP_TCP_Z = 0.025
+# TCP height in the fixture frame at grasp: closed on the module the fingertips are ~17.2 mm below
+# the TCP, 3.5 mm above the rail tops.
+GRASP_TCP_Z = RAIL_HEIGHT + 0.0035 + 0.0172
 PREGRASP_HEIGHT = 0.04  # above the grasp pose
 PULL_OUT = 0.045  # straight up along the slot axis, more than the 12 mm insertion
 TRANSIT_Z = 0.15  # base-frame height of the placement transit
