@@ -36,11 +36,13 @@ class ArmController:
             raise SceneError("arm joints must be limited")
         self.q_target = np.zeros(N_ARM)
         self.qd_target = np.zeros(N_ARM)
+        self._integral = np.zeros(N_ARM)  # (6,) rad of ctrl offset
         self._last_time: float | None = None
 
     def hold(self, q: np.ndarray) -> None:
         self.q_target = np.array(q, dtype=float)
         self.qd_target[:] = 0.0
+        self._integral[:] = 0.0
         self._last_time = None
 
     def set_joint_target(self, q: np.ndarray, qd: np.ndarray | None = None) -> bool:
@@ -91,8 +93,16 @@ class ArmController:
         return np.concatenate([d.site_xpos[self._site], P.matrix_to_rotvec(d.site_xmat[self._site].reshape(3, 3))])
 
     def apply(self, data: mujoco.MjData) -> None:
-        """Servo targets into ctrl: ``ctrl = q + (kv/kp) * qdot`` turns the PD into tracking of both."""
-        data.ctrl[self._act] = self.q_target + self._config.servo_velocity_gain * self.qd_target
+        """Servo targets into ctrl: ``ctrl = q + (kv/kp) * qdot`` turns the PD into tracking of both;
+        a clamped integral of the position error removes the steady deflection under contact loads."""
+        cfg = self._config
+        error = self.q_target - data.qpos[self._qadr]
+        self._integral = np.clip(
+            self._integral + cfg.servo_integral_gain * error * self._model.opt.timestep,
+            -cfg.servo_integral_limit,
+            cfg.servo_integral_limit,
+        )
+        data.ctrl[self._act] = self.q_target + cfg.servo_velocity_gain * self.qd_target + self._integral
 
     def joint_positions(self, data: mujoco.MjData) -> np.ndarray:
         return data.qpos[self._qadr].copy()

@@ -16,6 +16,10 @@ from ..errors import SimError
 from ..frames import fixture_pose
 from ..placements import Placement
 
+# Stiff contacts like the gripper pads' (solref 4 ms, hard solimp): a servoed arm pushing a part
+# against a blocked fixture must not squeeze it through a wall.
+HARD_CONTACT = dict(solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0])
+
 # Far away from the board and both cameras: where an inactive task's fixture waits.
 PARK_XY = (-1.5, 1.5)
 

@@ -24,14 +24,12 @@ from geometry import pose as P
 from .. import frames
 from ..placements import Placement
 from ..scene import BOARD_TOP_Z, FINGERTIP_BELOW_TCP_CLOSED
-from .base import GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
+from .base import HARD_CONTACT, GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
 from .tray import Tray
 
 _BOX = mujoco.mjtGeom.mjGEOM_BOX
 MM = 1e-3
 STEEL = 7800.0  # kg/m^3 for lever and bracket
-# Stiff contacts like the gripper pads: a servoed arm pushing on a blocked part must not squeeze through.
-HARD_CONTACT = dict(solref=[0.004, 1.0], solimp=[0.95, 0.99, 0.001, 0.5, 2.0])
 
 CPU_HALF = (20 * MM, 20 * MM, 3 * MM)
 CPU_MASS = 0.03

@@ -16,7 +16,7 @@ from geometry import pose as P
 from .. import frames
 from ..placements import Placement
 from ..scene import BOARD_TOP_Z
-from .base import GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
+from .base import HARD_CONTACT, GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
 from .tray import Tray
 
 _BOX = mujoco.mjtGeom.mjGEOM_BOX
@@ -63,6 +63,7 @@ class RamTask(Task):
                 pos=[0.0, sign * rail_y, RAIL_HEIGHT / 2.0],
                 rgba=[0.1, 0.1, 0.1, 1.0],
                 friction=list(SLOT_FRICTION),
+                **HARD_CONTACT,
             )
         tower_x = MODULE_HALF[0] + CLEARANCE + TOWER_THICKNESS / 2.0
         for side, sign in (("front", 1), ("back", -1)):
@@ -73,6 +74,7 @@ class RamTask(Task):
                 pos=[sign * tower_x, 0.0, TOWER_HEIGHT / 2.0],
                 rgba=[0.85, 0.85, 0.8, 1.0],
                 friction=list(SLOT_FRICTION),
+                **HARD_CONTACT,
             )
         module = spec.worldbody.add_body(name=self.component_body)
         module.add_freejoint(name="ram_free")
@@ -83,6 +85,7 @@ class RamTask(Task):
             mass=MODULE_MASS,
             rgba=[0.1, 0.5, 0.15, 1.0],
             friction=list(SLOT_FRICTION),
+            **HARD_CONTACT,
         )
         TRAY.build(spec)
 

@@ -1,0 +1,43 @@
+"""Test helpers: run a reference skill from a (possibly offset) start pose, the way the skill engine
+will: extraction waypoints relative to where the TCP stopped, placement waypoints absolute."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from geometry import pose as P
+from services.robot_bridge.sim.cell import SimCell
+from services.robot_bridge.sim.placements import Placement
+
+from .driver import move_linear, run_skill
+
+APPROACH_SPEED = 0.25  # m/s, stand-in for the planner's approach from home
+APPROACH_ACCEL = 1.0
+
+
+def offset_pose(pose: np.ndarray, dx: float = 0.0, dy: float = 0.0, dyaw_deg: float = 0.0) -> np.ndarray:
+    """Shift a tool-down pose by (dx, dy) in its own tool frame and turn it about the tool axis."""
+    delta = np.array([dx, dy, 0.0, 0.0, 0.0, np.deg2rad(dyaw_deg)])
+    return P.compose(pose, delta)
+
+
+def resolved_waypoints(cell: SimCell, placement: Placement, start: np.ndarray) -> tuple[list[dict], int, int]:
+    skill = cell.task.reference_skill(placement)
+    nominal = cell.task.pregrasp_pose(placement)
+    wps = skill.as_dicts()
+    for wp, rel in zip(wps, skill.relative_poses(nominal)):
+        wp["pose"] = P.compose(start, rel)
+    return wps, skill.pick_index, skill.place_start
+
+
+def approach(cell: SimCell, start: np.ndarray) -> None:
+    move_linear(cell, start, APPROACH_SPEED, APPROACH_ACCEL)
+
+
+def run_episode(cell: SimCell, task: str, placement: Placement, dx=0.0, dy=0.0, dyaw_deg=0.0, stop: int | None = None) -> dict:
+    cell.reset(task, placement)
+    start = offset_pose(cell.pregrasp_pose(), dx, dy, dyaw_deg)
+    approach(cell, start)
+    wps, _, _ = resolved_waypoints(cell, placement, start)
+    run_skill(cell, wps, 0, stop)
+    return cell.truth()

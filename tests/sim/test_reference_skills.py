@@ -1,0 +1,105 @@
+"""The reference skills succeed from the nominal pre-grasp on the paper's placements and on held-out
+ones, and fail *physically* when started off the pre-grasp or when a step is skipped."""
+
+import pytest
+
+from services.robot_bridge.sim import placements as PL
+
+from .episodes import run_episode
+
+MM = 1e-3
+CI_TEST_PLACEMENTS = 3  # the benchmark script runs 20
+
+
+def _success(truth: dict) -> bool:
+    return truth["component_placed"] and truth["component_out_of_seat"] and not truth["component_held"]
+
+
+@pytest.mark.parametrize("index", range(8))
+def test_ram_paper8(cell, index):
+    truth = run_episode(cell, "ram", PL.paper8()[index])
+    assert _success(truth), truth
+    assert cell.warnings() == {}
+
+
+@pytest.mark.parametrize("index", range(8))
+def test_cpu_paper8(cell, index):
+    truth = run_episode(cell, "cpu", PL.paper8()[index])
+    assert truth["lever_unlocked"] and truth["bracket_open"], truth
+    assert _success(truth), truth
+    assert cell.warnings() == {}
+
+
+@pytest.mark.parametrize("task", ["cpu", "ram"])
+@pytest.mark.parametrize("seed", range(CI_TEST_PLACEMENTS))
+def test_held_out_placements(cell, task, seed):
+    placement = PL.sample("test", seed)
+    assert PL.split_of(placement) == "test"
+    assert _success(run_episode(cell, task, placement))
+
+
+@pytest.mark.parametrize("dx, dy", [(10 * MM, 0.0), (0.0, 10 * MM)])
+def test_cpu_fails_from_10mm_off(cell, dx, dy):
+    truth = run_episode(cell, "cpu", PL.paper8()[4], dx=dx, dy=dy)
+    assert not _success(truth)
+
+
+@pytest.mark.parametrize("dx, dy", [(10 * MM, 0.0), (0.0, 10 * MM)])
+def test_ram_fails_from_off_pregrasp(cell, dx, dy):
+    """10 mm along the slot lands a finger on a latch tower; 10 mm across closes on one side only.
+    (3 mm across still succeeds: the closing fingers push the compliant arm and centre on the module.)"""
+    truth = run_episode(cell, "ram", PL.paper8()[4], dx=dx, dy=dy)
+    assert not truth["component_out_of_seat"] and not truth["component_placed"]
+
+
+def test_bracket_is_blocked_while_the_lever_is_locked(cell):
+    from .driver import run_skill
+    from .episodes import approach, resolved_waypoints
+
+    placement = PL.paper8()[0]
+    cell.reset("cpu", placement)
+    start = cell.pregrasp_pose()
+    approach(cell, start)
+    wps, _, _ = resolved_waypoints(cell, placement, start)
+    run_skill(cell, wps[:1] + wps[7:19])  # skip the lever: push the bracket, then try to pick
+    truth = cell.truth()
+    assert not truth["lever_unlocked"] and not truth["bracket_open"]
+    assert truth["bracket_angle_deg"] < 5.0
+    assert not truth["component_out_of_seat"]
+
+
+def test_cpu_is_blocked_by_the_closed_bracket(cell):
+    from .driver import run_skill
+    from .episodes import approach, resolved_waypoints
+
+    placement = PL.paper8()[0]
+    cell.reset("cpu", placement)
+    start = cell.pregrasp_pose()
+    approach(cell, start)
+    wps, _, _ = resolved_waypoints(cell, placement, start)
+    run_skill(cell, wps[:7] + wps[15:19])  # unlock the lever, skip the bracket, try to pick
+    truth = cell.truth()
+    assert truth["lever_unlocked"] and not truth["bracket_open"]
+    assert not truth["component_out_of_seat"]
+
+
+def test_ram_sideways_pull_jams(cell):
+    """Grasped, then dragged across the slot instead of up: the module stays in the slot."""
+    import numpy as np
+
+    from .driver import move_linear, run_skill
+    from .episodes import approach, resolved_waypoints
+
+    placement = PL.paper8()[0]
+    cell.reset("ram", placement)
+    start = cell.pregrasp_pose()
+    approach(cell, start)
+    wps, _, _ = resolved_waypoints(cell, placement, start)
+    run_skill(cell, wps[:2])
+    side = cell.tcp_pose().copy()
+    across = np.array([0.0, 1.0, 0.0])  # slot y axis in the fixture frame
+    yaw = np.deg2rad(placement.yaw_deg)
+    side[:3] += 0.015 * np.array([-np.sin(yaw), np.cos(yaw), 0.0]) * across[1]
+    side[2] += 0.004
+    move_linear(cell, side, 0.02, 0.5)
+    assert not cell.truth()["component_out_of_seat"]
