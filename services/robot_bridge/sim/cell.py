@@ -227,6 +227,10 @@ class SimCell:
         xfrc = self.data.xfrc_applied
         for push in self._pushes:
             xfrc[push.body, :3] = 0.0
-        self._pushes = [p for p in self._pushes if p.until > self.time]
+        tcp = self.data.site_xpos[self._tcp]
+        release = self.config.knock_out_release_distance
+        self._pushes = [
+            p for p in self._pushes if p.until > self.time and np.linalg.norm(self.data.xpos[p.body] - tcp) < release
+        ]
         for push in self._pushes:
             xfrc[push.body, :3] += push.force

@@ -45,5 +45,6 @@ class SimConfig(BaseModel):
     wrist_incline_deg: float = Field(30.0, ge=0.0, le=80.0)  # camera tilt from the approach axis toward the fingers
 
     # Perturbations.
-    knock_out_force: float = Field(6.0, gt=0.0)  # N, default push used by knock_out()
-    knock_out_duration: float = Field(0.3, gt=0.0)  # s
+    knock_out_force: float = Field(100.0, gt=0.0)  # N, default push of knock_out(); the pads hold 40-80 N
+    knock_out_duration: float = Field(0.2, gt=0.0)  # s, longest push
+    knock_out_release_distance: float = Field(0.04, gt=0.0)  # m from the TCP: the push stops once it is out

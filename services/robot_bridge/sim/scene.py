@@ -46,8 +46,8 @@ BOARD_THICKNESS = 0.012
 BOARD_TOP_Z = BOARD_THICKNESS  # fixtures stand on this plane
 
 WRIST_CAMERA_EYE = np.array([0.075, 0.0, 0.025])  # in the gripper base frame: beside the flange
-SIDE_CAMERA_EYE = np.array([0.75, -1.05, 0.62])  # base frame, fixed to the robot base's mount
-SIDE_CAMERA_TARGET = np.array([0.10, -0.42, 0.05])
+SIDE_CAMERA_EYE = np.array([0.62, -0.92, 0.50])  # base frame, fixed to the robot base's mount
+SIDE_CAMERA_TARGET = np.array([0.12, -0.36, 0.12])
 
 _ARM_COLLISION_RGBA = (0.75, 0.78, 0.82, 1.0)
 _GRIPPER_COLLISION_RGBA = (0.15, 0.15, 0.15, 1.0)
