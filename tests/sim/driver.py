@@ -3,6 +3,7 @@ sent to the cell every physics step. (The real jerk-limited executor lives in ro
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,8 +21,10 @@ class DriveLog:
     reached: list[int] = field(default_factory=list)
 
 
-def move_linear(cell: SimCell, target: np.ndarray, speed: float, accel: float, log: DriveLog | None = None) -> None:
-    start = cell._arm.tcp_pose(cell._arm.q_target)  # from the commanded pose, not the measured one
+def move_linear(
+    cell: SimCell, target: np.ndarray, speed: float, accel: float, log: DriveLog | None = None, on_step: Callable[[], None] | None = None
+) -> None:
+    start = cell.commanded_tcp_pose()  # from the commanded pose, not the measured one
     target = np.asarray(target, dtype=float)
     length = float(np.linalg.norm(target[:3] - start[:3]))
     angle = float(np.linalg.norm(P.orientation_error(start, target)))
@@ -36,6 +39,8 @@ def move_linear(cell: SimCell, target: np.ndarray, speed: float, accel: float, l
         if not ok and log is not None:
             log.unreachable += 1
         cell.step()
+        if on_step is not None:
+            on_step()
     cell.step(int(ARRIVAL_SETTLE_S / dt))
 
 

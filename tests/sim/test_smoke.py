@@ -55,3 +55,27 @@ def test_home_is_reached_physically(cell):
     cell.set_joint_target(cell.home_q + 0.2)
     cell.step(1500)
     assert cell.home()
+
+
+def test_unreachable_target_is_reported_and_the_arm_holds(cell):
+    cell.reset("ram", PL.paper8()[0])
+    before = cell.commanded_tcp_pose()
+    far = before.copy()
+    far[:3] = [2.0, 0.0, 0.5]
+    assert not cell.set_tcp_target(far)
+    cell.step(200)
+    assert np.linalg.norm(cell.tcp_pose()[:3] - before[:3]) < 2e-3
+
+
+@pytest.mark.parametrize("accel", [0.5, 3.0])
+def test_tracking_lag_is_small(cell, accel):
+    """Velocity feed-forward + gravity compensation: the TCP follows a moving target within mm."""
+    from .driver import move_linear
+
+    cell.reset("ram", PL.paper8()[0])
+    target = cell.tcp_pose()
+    target[0] += 0.15
+    errors = []
+    move_linear(cell, target, 0.5, accel, on_step=lambda: errors.append(np.linalg.norm(cell.tcp_pose()[:3] - cell.commanded_tcp_pose()[:3])))
+    assert max(errors) < 5e-3
+    assert np.linalg.norm(cell.tcp_pose()[:3] - target[:3]) < 2.5e-3  # 50 ms after the end of the move

@@ -1,5 +1,9 @@
 """The simulated disassembly cell: one compiled MuJoCo model with both task fixtures (the inactive
-one parked away from the board), arm and gripper control, ground truth, cameras, perturbations."""
+one parked away from the board), arm and gripper control, ground truth, cameras, perturbations.
+
+The cell never advances time by itself: callers set targets and call ``step``. Poses are UR poses
+``[x, y, z, rx, ry, rz]`` in the robot base frame (which is the MuJoCo world frame here).
+"""
 
 from __future__ import annotations
 
@@ -19,6 +23,7 @@ from .placements import Placement
 from .render import CameraRenderer
 from .scene import (
     GRIPPER_ACTUATOR,
+    GRIPPER_DRIVER_JOINT,
     LEFT_PADS,
     PAD_GAP_SENSOR,
     RIGHT_PADS,
@@ -59,7 +64,7 @@ class SimCell:
             task.bind(self.model)
         self._arm = ArmController(self.model, self.config)
         self._gripper_act = self.model.actuator(GRIPPER_ACTUATOR).id
-        self._gripper_driver_dof = self.model.joint("gripper/right_driver_joint").dofadr[0]
+        self._gripper_driver_dof = self.model.joint(GRIPPER_DRIVER_JOINT).dofadr[0]
         self._gap_adr = self.model.sensor(PAD_GAP_SENSOR).adr[0]
         self._tcp = self.model.site(TCP_SITE).id
         self._left_pads = {self.model.geom(n).id for n in LEFT_PADS}
@@ -123,6 +128,10 @@ class SimCell:
     def tcp_pose(self) -> np.ndarray:
         d = self.data
         return np.concatenate([d.site_xpos[self._tcp], P.matrix_to_rotvec(d.site_xmat[self._tcp].reshape(3, 3))])
+
+    def commanded_tcp_pose(self) -> np.ndarray:
+        """TCP pose (6,) of the current joint target (where the arm is being servoed to)."""
+        return self._arm.tcp_pose(self._arm.q_target)
 
     def joint_positions(self) -> np.ndarray:
         return self._arm.joint_positions(self.data)

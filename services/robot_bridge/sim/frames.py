@@ -41,8 +41,9 @@ def yaw_quat(yaw_rad: float) -> np.ndarray:
     return np.array([np.cos(yaw_rad / 2.0), 0.0, 0.0, np.sin(yaw_rad / 2.0)])
 
 
-def look_at_xyaxes(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> list[float]:
+def look_at_xyaxes(eye: np.ndarray, target: np.ndarray, up: np.ndarray | None = None) -> list[float]:
     """MuJoCo camera ``xyaxes`` so that a camera at ``eye`` looks at ``target`` (cameras look along -z)."""
+    up = np.array([0.0, 0.0, 1.0]) if up is None else up
     forward = np.asarray(target, dtype=float) - np.asarray(eye, dtype=float)
     forward /= np.linalg.norm(forward)
     x_axis = np.cross(forward, up)

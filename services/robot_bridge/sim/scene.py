@@ -23,6 +23,7 @@ ARM_JOINTS = tuple(
 )
 ARM_ACTUATORS = tuple(ARM_PREFIX + n for n in ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"))
 GRIPPER_ACTUATOR = GRIPPER_PREFIX + "fingers_actuator"
+GRIPPER_DRIVER_JOINT = GRIPPER_PREFIX + "right_driver_joint"
 GRIPPER_BASE_BODY = GRIPPER_PREFIX + "base"
 LEFT_PADS = (GRIPPER_PREFIX + "left_pad1", GRIPPER_PREFIX + "left_pad2")
 RIGHT_PADS = (GRIPPER_PREFIX + "right_pad1", GRIPPER_PREFIX + "right_pad2")

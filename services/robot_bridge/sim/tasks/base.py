@@ -4,7 +4,7 @@ pose where a skill starts, and the reference (scripted, ground-truth) skill."""
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -77,7 +77,6 @@ class GraspContacts:
 
     left: bool = False
     right: bool = False
-    extra: dict = field(default_factory=dict)
 
     @property
     def both(self) -> bool:
@@ -96,6 +95,15 @@ class Task(abc.ABC):
 
     @abc.abstractmethod
     def bind(self, model: mujoco.MjModel) -> None: ...
+
+    @property
+    @abc.abstractmethod
+    def component_geoms(self) -> set[int]:
+        """Geom ids of the component (for the pad contact check)."""
+
+    @abc.abstractmethod
+    def out_of_seat(self, data: mujoco.MjData) -> bool:
+        """The component has left its seat (cheap; evaluated every step while a failure is armed)."""
 
     @abc.abstractmethod
     def place(self, model: mujoco.MjModel, data: mujoco.MjData, placement: Placement | None) -> None:
