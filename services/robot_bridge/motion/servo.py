@@ -22,6 +22,7 @@ from services.robot_bridge.motion.errors import InvalidChunk, PlanningFailed
 from services.robot_bridge.motion.limits import MotionLimits
 
 AXIS_SHARE = 1.0 / math.sqrt(3.0)  # per-axis bound as a share of a vector-norm limit
+BRAKING_SHARE = 0.5  # of the per-axis accel, used by the reference's braking curve before a chunk ends
 MAX_CHUNK_TURN = 2.5  # rad, farthest a chunk's reference may turn from the anchor (log chart < pi)
 
 # Filter state: position (6,), velocity (6,), acceleration (6,) in anchor coordinates.
@@ -69,6 +70,8 @@ class ServoTracker:
         self._jmax = [limits.max_linear_jerk * AXIS_SHARE] * 3 + [limits.max_angular_jerk * AXIS_SHARE] * 3
         self._ruckig, self._inp, self._out = Ruckig(6, dt), InputParameter(6), OutputParameter(6)
         self._inp.synchronization = Synchronization.No
+        self._vmin = [-v for v in self._vmax]
+        self._amax_np = np.array(self._amax) * BRAKING_SHARE
         self._inp.max_velocity, self._inp.max_acceleration, self._inp.max_jerk = self._vmax, self._amax, self._jmax
         self._anchor = _so3.exp(*pose[3:6])
         self._set_state(list(pose[:3]) + [0.0] * 3, list(velocity), [0.0] * 6)
@@ -119,13 +122,16 @@ class ServoTracker:
         return *self._current_pose(), list(self._out.new_velocity), gripper
 
     def _reference(self, t: float) -> tuple[list[float], list[float]]:
+        """Reference coordinates (6,) at t and their rate (6,), the rate capped so it can stop at the end."""
         steps = len(self._ref) - 1
         k = int(t / self._step_dt)
         if k >= steps:
             return self._ref[steps].tolist(), [0.0] * 6
         rate = (self._ref[k + 1] - self._ref[k]) / self._step_dt  # (6,)
-        target = self._ref[k] + rate * (t - k * self._step_dt)
-        return target.tolist(), np.clip(rate, -np.array(self._vmax), self._vmax).tolist()
+        target = self._ref[k] + rate * (t - k * self._step_dt)  # (6,)
+        room = np.maximum((self._ref[steps] - target) * np.sign(rate), 0.0)  # (6,) distance left to the end
+        cap = np.minimum(self._vmax, np.sqrt(2.0 * self._amax_np * room))  # (6,) braking-curve speed
+        return target.tolist(), np.clip(rate, -cap, cap).tolist()
 
     def _gripper_now(self, t: float) -> float | None:
         """The gripper command of the step under way at t, when it differs from the last one sent."""
@@ -136,12 +142,32 @@ class ServoTracker:
         return self._last_gripper
 
     def _update(self) -> Result:
+        """Track (reference, reference velocity) without backing up; chase the pose alone if infeasible."""
+        inp = self._inp
+        inp.min_velocity, inp.max_velocity = self._no_reversal_bounds(inp.target_velocity, inp.current_velocity)
         try:
-            result = self._ruckig.update(self._inp, self._out)
+            result = self._ruckig.update(inp, self._out)
+        except RuckigError:
+            inp.target_velocity, inp.min_velocity, inp.max_velocity = [0.0] * 6, self._vmin, self._vmax
+            result = self._chase()
+        self._out.pass_to_input(inp)
+        return result
+
+    def _no_reversal_bounds(self, target_v: list[float], current_v: list[float]) -> tuple[list[float], list[float]]:
+        """Per-axis velocity bounds forbidding motion against the reference velocity's direction."""
+        vmin, vmax = list(self._vmin), list(self._vmax)
+        for i, v in enumerate(target_v):
+            if v > 0.0:
+                vmin[i] = min(0.0, current_v[i])
+            elif v < 0.0:
+                vmax[i] = max(0.0, current_v[i])
+        return vmin, vmax
+
+    def _chase(self) -> Result:
+        try:
+            return self._ruckig.update(self._inp, self._out)
         except RuckigError as err:
             raise PlanningFailed(f"servo tracking: {err}") from err
-        self._out.pass_to_input(self._inp)
-        return result
 
     def _set_state(self, position: list[float], velocity: list[float], accel: list[float]) -> None:
         self._inp.current_position, self._inp.current_velocity = position, velocity
