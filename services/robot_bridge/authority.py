@@ -1,0 +1,68 @@
+"""Control authority: which source may command motion, in which mode, under which epoch.
+
+The supervisor announces (mode, epoch, controller) with increasing epochs. The bridge accepts a motion
+command only from the controller the current mode names and only with the current epoch. An estop
+latches until a mode with a newer epoch that is not ``estop`` resets it.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+# Modes in which someone commands motion, and who when the announcement names nobody.
+DEFAULT_CONTROLLERS: Mapping[str, str] = MappingProxyType(
+    {"planner": "planner", "skill": "skills", "corrector": "corrector", "e2e": "e2e"}
+)
+ESTOP_MODE = "estop"
+
+
+class Rejection:
+    """Reasons :meth:`ControlAuthority.check` returns; also the counter keys."""
+
+    NO_AUTHORITY = "no authority"
+    WRONG_SOURCE = "wrong source"
+    STALE_EPOCH = "stale epoch"
+    ESTOP = "estop"
+
+
+@dataclass
+class ControlAuthority:
+    controllers: Mapping[str, str] = field(default_factory=lambda: DEFAULT_CONTROLLERS)  # mode -> controller
+    mode: str = "idle"  # current mode
+    epoch: int = -1  # current epoch; -1 before any announcement
+    controller: str | None = None  # who may command motion now
+    estop_latched: bool = False
+    stale_announcements: int = 0  # mode messages ignored because their epoch was not newer
+    rejections: Counter = field(default_factory=Counter)  # reason -> count of rejected commands
+
+    def update_mode(self, mode: str, epoch: int, controller: str | None = None) -> bool:
+        """Apply an announcement; False (and counted) when its epoch is not newer than the current one."""
+        if epoch <= self.epoch:
+            self.stale_announcements += 1
+            return False
+        self.mode, self.epoch = mode, epoch
+        self.estop_latched = mode == ESTOP_MODE
+        commanding = mode in self.controllers  # idle, done, failed and estop name no one
+        self.controller = (controller or self.controllers[mode]) if commanding else None
+        return True
+
+    def check(self, source: str, epoch: int) -> str | None:
+        """None when ``source`` may command motion under ``epoch``, else the reason (counted)."""
+        reason = self._reason(source, epoch)
+        if reason is not None:
+            self.rejections[reason] += 1
+        return reason
+
+    def _reason(self, source: str, epoch: int) -> str | None:
+        if self.estop_latched:
+            return Rejection.ESTOP
+        if self.controller is None:
+            return Rejection.NO_AUTHORITY
+        if source != self.controller:
+            return Rejection.WRONG_SOURCE
+        if epoch != self.epoch:
+            return Rejection.STALE_EPOCH
+        return None

@@ -1,0 +1,119 @@
+"""Drop monitor: while armed during placement, detect that the held object has left the gripper.
+
+Pure logic, ticked by the bridge at a fixed period (50 Hz) with the gripper width (m) and the
+object-detected flag. It reports one :class:`DropEvent` per arming and keeps tick-jitter statistics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+from schemas.errors import SelfVlaError
+
+
+class DropMonitorError(SelfVlaError, ValueError):
+    """An invalid drop-monitor configuration or command."""
+
+
+@dataclass(frozen=True)
+class DropMonitorConfig:
+    period: float = 0.02  # s, the configured update period (50 Hz)
+    width_threshold: float = 0.003  # m, drop when the width falls this far below the held width
+    empty_width: float = 0.001  # m, a width at or below this means the fingers closed on nothing
+    debounce: int = 1  # consecutive drop samples before reporting (1: latency within one period)
+    use_object_flag: bool = True  # also report a drop when the object-detected flag is lost
+
+    def __post_init__(self) -> None:
+        for name in ("period", "width_threshold", "empty_width"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise DropMonitorError(f"{name} must be finite and positive, got {value!r}")
+        if self.debounce < 1:
+            raise DropMonitorError("debounce must be at least 1")
+
+
+class DropReason(str, Enum):
+    WIDTH = "width"  # the fingers closed below the held width minus the threshold
+    EMPTY = "empty"  # the fingers closed to the empty-gripper width
+    OBJECT_LOST = "object_lost"  # the gripper's object-detected flag dropped
+
+
+@dataclass(frozen=True)
+class DropEvent:
+    t: float  # s, bridge time of the sample that confirmed the drop
+    held_width: float  # m, width at arming
+    width: float  # m, width now
+    reason: DropReason
+
+
+@dataclass(frozen=True)
+class JitterStats:
+    samples: int  # number of observed periods
+    mean: float  # s, mean observed period
+    max_abs_error: float  # s, worst |observed - configured|
+    rms_error: float  # s, RMS of observed - configured
+
+
+class DropMonitor:
+    """Armed with the held width; :meth:`update` returns a DropEvent once per arming, else None."""
+
+    def __init__(self, config: DropMonitorConfig | None = None):
+        self.config = config or DropMonitorConfig()
+        self._held: float | None = None
+        self._fired = False
+        self._strikes = 0
+        self._last_width: float | None = None
+        self._last_t: float | None = None
+        self._n, self._sum, self._sum_sq_err, self._max_err = 0, 0.0, 0.0, 0.0
+
+    @property
+    def armed(self) -> bool:
+        return self._held is not None
+
+    def arm(self, held_width: float | None = None) -> None:
+        """Arm with the expected held width (m), or the last measured width when None."""
+        width = self._last_width if held_width is None else held_width
+        if width is None or not math.isfinite(width) or width < 0.0:
+            raise DropMonitorError(f"cannot arm without a valid held width, got {width!r}")
+        self._held, self._fired, self._strikes = float(width), False, 0
+
+    def disarm(self) -> None:
+        self._held, self._strikes = None, 0
+
+    def update(self, t: float, width: float, object_detected: bool) -> DropEvent | None:
+        """One sample at bridge time t (s) of the measured width (m) and the object flag."""
+        self._record_period(t)
+        self._last_width = width
+        if self._held is None or self._fired:
+            return None
+        reason = self._reason(width, object_detected)
+        self._strikes = self._strikes + 1 if reason is not None else 0
+        if reason is None or self._strikes < self.config.debounce:
+            return None
+        self._fired = True
+        return DropEvent(t, self._held, width, reason)
+
+    def jitter(self) -> JitterStats:
+        if self._n == 0:
+            return JitterStats(0, 0.0, 0.0, 0.0)
+        return JitterStats(self._n, self._sum / self._n, self._max_err, math.sqrt(self._sum_sq_err / self._n))
+
+    def _reason(self, width: float, object_detected: bool) -> DropReason | None:
+        if width <= self.config.empty_width:
+            return DropReason.EMPTY
+        if width < self._held - self.config.width_threshold:
+            return DropReason.WIDTH
+        if self.config.use_object_flag and not object_detected:
+            return DropReason.OBJECT_LOST
+        return None
+
+    def _record_period(self, t: float) -> None:
+        if self._last_t is not None:
+            period = t - self._last_t
+            err = period - self.config.period
+            self._n, self._sum = self._n + 1, self._sum + period
+            self._sum_sq_err += err * err
+            self._max_err = max(self._max_err, abs(err))
+        self._last_t = t
