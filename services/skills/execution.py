@@ -103,10 +103,9 @@ class SkillExecution:
             return []
         if progress.state in ("stopped", "rejected"):
             return self._fail(f"motion_{progress.state}: {progress.reason}", stop=False)
-        actions = self._advance_to(progress.waypoint_index)
         if progress.state == "done":
-            actions += self._segment_done(progress.t)
-        return actions
+            return self._segment_done(progress.t)
+        return self._advance_to(progress.waypoint_index)
 
     def on_state(self, state: RobotState) -> list[Action]:
         """Robot state: runs a pending grasp check once the gripper had time to settle."""
