@@ -1,0 +1,301 @@
+"""The SELF-VLA loop as a pure state machine (DESIGN.md section 5, the paper's Algorithm 1).
+
+Modes: idle, planner, skill, corrector, done, failed, estop, and e2e (the end-to-end baseline: one
+policy, the planner process's e2e backend, for the whole task). Every mode change increments the epoch
+and names the one controller that may command motion. Each event method returns a
+:class:`Transition`: whether the event was accepted, why, and the :data:`Action` values the edge
+performs in order (announce, invoke a skill, stop the arm, record the timeline, finish the episode).
+
+The skill engine is told to abandon a run by the mode announcement itself (any mode but skill).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, Union
+
+from schemas.messages import Mode, TimelineEntry
+
+RunMode = Literal["selfvla", "e2e"]
+SkillRun = Literal["full", "resume"]
+ACTIVE = frozenset({Mode.PLANNER, Mode.SKILL, Mode.CORRECTOR, Mode.E2E})
+CAN_RUN = frozenset({Mode.IDLE, Mode.DONE, Mode.FAILED})
+CONTROLLER = {Mode.PLANNER: "planner", Mode.SKILL: "skills", Mode.CORRECTOR: "corrector", Mode.E2E: "planner"}
+CORRECTABLE = frozenset({"grasp_failed", "dropped"})  # skill failures the corrector recovers from
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Limits and wiring of an episode."""
+
+    episode_time_limit_s: float = 300.0  # an episode still active after this long fails (bridge clock)
+    max_corrector_attempts: int = 2  # corrections per episode; the next correctable failure fails it
+    # Services that must be alive to start, and to keep running, an episode of each kind.
+    selfvla_services: tuple[str, ...] = ("robot_bridge", "planner", "skills", "corrector")
+    e2e_services: tuple[str, ...] = ("robot_bridge", "planner")
+    # The instruction used when a run request carries none, per task.
+    default_instructions: tuple[tuple[str, str], ...] = (
+        ("cpu", "extract the CPU from the socket"), ("ram", "remove the RAM module from the slot"))
+
+    def instruction_for(self, task: str) -> str:
+        return dict(self.default_instructions).get(task, "")
+
+
+class SkillChoice(Protocol):
+    """What skill selection returns (``services.skills.selection.Selection`` fits)."""
+
+    skill: str | None
+    task: str | None
+    refused: bool
+    reason: str
+
+
+class SkillChooser(Protocol):
+    def select(self, instruction: str) -> SkillChoice: ...
+
+
+# --- actions ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Announce:
+    mode: Mode
+    epoch: int
+    controller: str | None
+    episode_id: str
+
+
+@dataclass(frozen=True)
+class InvokeSkill:
+    skill: str
+    run: SkillRun
+    episode_id: str
+    epoch: int
+
+
+@dataclass(frozen=True)
+class StopArm:
+    controlled: bool  # False: immediate (estop)
+    reason: str
+
+
+@dataclass(frozen=True)
+class RecordTimeline:
+    entry: TimelineEntry  # the mode just entered
+
+
+@dataclass(frozen=True)
+class FinishEpisode:
+    episode_id: str
+    mode: Mode  # done, failed or estop
+    reason: str
+
+
+Action = Union[Announce, InvokeSkill, StopArm, RecordTimeline, FinishEpisode]
+
+
+@dataclass(frozen=True)
+class Transition:
+    ok: bool
+    message: str
+    actions: tuple[Action, ...] = ()
+
+
+@dataclass
+class Episode:
+    """The record of one episode, filled as it runs (read by ``report.py``)."""
+
+    episode_id: str
+    task: str
+    mode: RunMode
+    seed: int | None
+    instruction: str
+    skill: str | None
+    t_start: float
+    t_end: float | None = None
+    timeline: list[TimelineEntry] = field(default_factory=list)
+    corrector_attempts: int = 0
+    planner_stop_t: float | None = None  # when the planner's stop token invoked the skill
+    ended_because: str = ""
+    last_failure: str = ""  # e.g. "skill failed: grasp_failed at waypoint 9"
+
+
+# --- the machine -----------------------------------------------------------------------------------
+
+
+class SupervisorStateMachine:
+    """Mode, epoch and episode of the cell. Times are the bridge clock (s)."""
+
+    def __init__(self, chooser: SkillChooser, config: LoopConfig = LoopConfig()):
+        self.config, self.chooser = config, chooser
+        self.mode, self.epoch = Mode.IDLE, 0
+        self.episode: Episode | None = None
+        self.alive: set[str] = set()
+        self._episodes = 0
+        self._skill_run: SkillRun | None = None
+
+    @property
+    def controller(self) -> str | None:
+        return CONTROLLER.get(self.mode)
+
+    # --- operator ----------------------------------------------------------------------------------
+
+    def run(self, t: float, task: str, mode: RunMode = "selfvla", seed: int | None = None,
+            instruction: str | None = None) -> Transition:
+        """Start an episode: select the skill (SELF-VLA) and hand control to the planner."""
+        instruction = instruction or self.config.instruction_for(task)
+        refusal = self._run_refusal(task, mode)
+        choice = None if refusal or mode == "e2e" else self.chooser.select(instruction)
+        refusal = refusal or _choice_refusal(choice, task)
+        if refusal:
+            return Transition(False, refusal)
+        self._episodes += 1
+        self.episode = Episode(f"ep{self._episodes:04d}", task, mode, seed, instruction,
+                               choice.skill if choice else None, t)
+        first = Mode.E2E if mode == "e2e" else Mode.PLANNER
+        return Transition(True, f"episode {self.episode.episode_id} started", tuple(self._enter(first, t)))
+
+    def abort(self, t: float, reason: str = "operator abort") -> Transition:
+        """Controlled stop of a running episode -> failed."""
+        if self.mode is Mode.ESTOP:
+            return Transition(False, "in estop: reset first")
+        if self.mode not in ACTIVE:
+            return Transition(False, f"nothing to abort in mode {self.mode.value}")
+        return Transition(True, "aborted", tuple(self._fail(t, reason)))
+
+    def estop(self, t: float) -> Transition:
+        """Immediate stop; latched until :meth:`reset`."""
+        actions: list[Action] = [StopArm(False, "estop")]
+        if self.mode is not Mode.ESTOP:
+            actions += self._finish(t, Mode.ESTOP, "estop") if self.mode in ACTIVE else self._enter(Mode.ESTOP, t)
+        return Transition(True, "estop: motion refused until reset", tuple(actions))
+
+    def reset(self, t: float) -> Transition:
+        """Back to idle from estop, done or failed."""
+        if self.mode in ACTIVE:
+            return Transition(False, f"episode running in mode {self.mode.value}: abort first")
+        if self.mode is Mode.IDLE:
+            return Transition(True, "idle")
+        return Transition(True, "reset: idle", tuple(self._enter(Mode.IDLE, t)))
+
+    # --- controllers -------------------------------------------------------------------------------
+
+    def planner_stop(self, t: float, epoch: int) -> Transition:
+        """The planner's stop token: invoke the selected skill, full run."""
+        stale = self._stale(Mode.PLANNER, epoch)
+        if stale:
+            return Transition(False, stale)
+        self.episode.planner_stop_t = t
+        return Transition(True, "planner stop: skill", tuple(self._invoke(t, "full")))
+
+    def corrector_stop(self, t: float, epoch: int) -> Transition:
+        """The corrector's stop token (regrasped): resume the skill from its placement waypoints."""
+        stale = self._stale(Mode.CORRECTOR, epoch)
+        if stale:
+            return Transition(False, stale)
+        return Transition(True, "corrector stop: skill resume", tuple(self._invoke(t, "resume")))
+
+    def skill_done(self, t: float, run: SkillRun) -> Transition:
+        """The skill finished its path (placement included) -> done."""
+        if self.mode is not Mode.SKILL or run != self._skill_run:
+            return Transition(False, f"skill done ({run}) ignored in mode {self.mode.value}")
+        return Transition(True, "done", tuple(self._finish(t, Mode.DONE, "skill done: component placed")))
+
+    def skill_failed(self, t: float, run: SkillRun, reason: str, waypoint_index: int = -1) -> Transition:
+        """A failed skill: grasp_failed/dropped -> corrector (within the attempt limit); else failed."""
+        if self.mode is not Mode.SKILL or run != self._skill_run:
+            return Transition(False, f"skill failure ({run}) ignored in mode {self.mode.value}")
+        self.episode.last_failure = f"skill failed: {reason} at waypoint {waypoint_index}"
+        if reason not in CORRECTABLE:
+            return Transition(True, "failed", tuple(self._fail(t, self.episode.last_failure)))
+        if self.episode.corrector_attempts >= self.config.max_corrector_attempts:
+            why = f"{self.episode.last_failure}; corrector attempts exhausted ({self.episode.corrector_attempts})"
+            return Transition(True, "failed", tuple(self._fail(t, why)))
+        self.episode.corrector_attempts += 1
+        return Transition(True, "corrector", tuple(self._enter(Mode.CORRECTOR, t, self.episode.last_failure)))
+
+    def component_placed(self, t: float) -> Transition:
+        """E2E success from ground truth (the component lies in the tray) -> done."""
+        if self.mode is not Mode.E2E:
+            return Transition(False, f"placement detection is for e2e episodes, not mode {self.mode.value}")
+        return Transition(True, "done", tuple(self._finish(t, Mode.DONE, "e2e: component placed")))
+
+    # --- watchdogs ---------------------------------------------------------------------------------
+
+    def tick(self, t: float) -> Transition:
+        """Time passes: an active episode over its time limit fails."""
+        if self.mode not in ACTIVE or t - self.episode.t_start <= self.config.episode_time_limit_s:
+            return Transition(True, "")
+        why = f"time limit: {t - self.episode.t_start:.1f} s > {self.config.episode_time_limit_s:.1f} s"
+        return Transition(True, "failed", tuple(self._fail(t, why)))
+
+    def service_alive(self, service: str) -> None:
+        self.alive.add(service)
+
+    def service_missing(self, t: float, service: str) -> Transition:
+        """A liveliness token disappeared: fatal if the running episode needs that service."""
+        self.alive.discard(service)
+        if self.mode not in ACTIVE or service not in self._needed(self.episode.mode):
+            return Transition(True, "")
+        return Transition(True, "failed", tuple(self._fail(t, f"service missing: {service}")))
+
+    # --- internals ---------------------------------------------------------------------------------
+
+    def _run_refusal(self, task: str, mode: RunMode) -> str:
+        if self.mode not in CAN_RUN:
+            return f"cannot run in mode {self.mode.value}" + (": reset first" if self.mode is Mode.ESTOP else "")
+        if task not in ("cpu", "ram"):
+            return f"unknown task {task!r}"
+        missing = sorted(set(self._needed(mode)) - self.alive)
+        return f"services not alive: {', '.join(missing)}" if missing else ""
+
+    def _needed(self, mode: RunMode) -> tuple[str, ...]:
+        return self.config.e2e_services if mode == "e2e" else self.config.selfvla_services
+
+    def _stale(self, mode: Mode, epoch: int) -> str:
+        if self.mode is not mode:
+            return f"{mode.value} stop token ignored in mode {self.mode.value}"
+        if epoch != self.epoch:
+            return f"{mode.value} stop token of epoch {epoch} ignored (current epoch {self.epoch})"
+        return ""
+
+    def _invoke(self, t: float, run: SkillRun) -> list[Action]:
+        self._skill_run = run
+        actions = self._enter(Mode.SKILL, t, run)
+        return actions + [InvokeSkill(self.episode.skill, run, self.episode.episode_id, self.epoch)]
+
+    def _fail(self, t: float, reason: str) -> list[Action]:
+        return [StopArm(True, reason)] + self._finish(t, Mode.FAILED, reason)
+
+    def _finish(self, t: float, mode: Mode, reason: str) -> list[Action]:
+        actions = self._enter(mode, t, reason)
+        self.episode.t_end, self.episode.ended_because = t, reason
+        return actions + [FinishEpisode(self.episode.episode_id, mode, reason)]
+
+    def _enter(self, mode: Mode, t: float, note: str = "") -> list[Action]:
+        self.mode, self.epoch = mode, self.epoch + 1
+        episode_id = self.episode.episode_id if self.episode else ""
+        actions: list[Action] = [Announce(mode, self.epoch, self.controller, episode_id)]
+        if self.episode is not None and self.episode.t_end is None:
+            entry = self._record(mode, t, note)
+            actions.append(RecordTimeline(entry))
+        return actions
+
+    def _record(self, mode: Mode, t: float, note: str) -> TimelineEntry:
+        timeline = self.episode.timeline
+        if timeline:
+            timeline[-1] = timeline[-1].model_copy(update={"t_end": t})
+        terminal = mode not in ACTIVE
+        entry = TimelineEntry(mode=mode, t_start=t, t_end=t if terminal else None, note=note[:300])
+        timeline.append(entry)
+        return entry
+
+
+def _choice_refusal(choice: SkillChoice | None, task: str) -> str:
+    if choice is None:
+        return ""
+    if choice.refused:
+        return f"skill selection refused: {choice.reason}"
+    if choice.task != task:
+        return f"instruction selects skill {choice.skill!r} for task {choice.task}, not {task}"
+    return ""

@@ -1,0 +1,260 @@
+from dataclasses import dataclass
+
+import pytest
+
+from schemas.messages import Mode
+from services.supervisor.state_machine import (Announce, FinishEpisode, InvokeSkill, LoopConfig, RecordTimeline,
+                                               StopArm, SupervisorStateMachine)
+
+SERVICES = ("robot_bridge", "planner", "skills", "corrector")
+
+
+@dataclass(frozen=True)
+class Choice:
+    skill: str | None
+    task: str | None
+    refused: bool = False
+    reason: str = ""
+
+
+class FakeChooser:
+    """Picks by keyword, refuses anything else; records the instructions it saw."""
+
+    def __init__(self):
+        self.seen = []
+
+    def select(self, instruction):
+        self.seen.append(instruction)
+        if "cpu" in instruction.lower():
+            return Choice("cpu_extraction", "cpu")
+        if "ram" in instruction.lower():
+            return Choice("ram_removal", "ram")
+        return Choice(None, None, True, "no skill matches")
+
+
+def machine(config=LoopConfig(max_corrector_attempts=2, episode_time_limit_s=100.0)):
+    sm = SupervisorStateMachine(FakeChooser(), config)
+    for s in SERVICES:
+        sm.service_alive(s)
+    return sm
+
+
+def of(kind, transition):
+    return [a for a in transition.actions if isinstance(a, kind)]
+
+
+def in_skill(sm, t=10.0):
+    sm.run(0.0, "cpu")
+    return sm.planner_stop(t, sm.epoch)
+
+
+def in_corrector(sm):
+    in_skill(sm)
+    return sm.skill_failed(20.0, "full", "grasp_failed", 17)
+
+
+# --- run ---------------------------------------------------------------------------------------------
+
+
+def test_run_selects_the_skill_and_hands_control_to_the_planner():
+    sm = machine()
+    tr = sm.run(1.0, "cpu", seed=3)
+    assert tr.ok and sm.mode is Mode.PLANNER and sm.epoch == 1
+    assert of(Announce, tr) == [Announce(Mode.PLANNER, 1, "planner", "ep0001")]
+    assert of(RecordTimeline, tr)[0].entry.mode is Mode.PLANNER
+    assert sm.episode.skill == "cpu_extraction" and sm.episode.seed == 3
+    assert sm.chooser.seen == ["extract the CPU from the socket"]  # the task's default instruction
+
+
+def test_run_refusals():
+    sm = machine()
+    assert not sm.run(0.0, "cpu", instruction="make coffee").ok
+    assert "selection refused" in sm.run(0.0, "cpu", instruction="make coffee").message
+    assert "not cpu" in sm.run(0.0, "cpu", instruction="remove the RAM").message
+    assert "unknown task" in sm.run(0.0, "gpu").message
+    assert sm.mode is Mode.IDLE and sm.epoch == 0
+    sm.run(0.0, "cpu")
+    tr = sm.run(1.0, "ram")
+    assert not tr.ok and "cannot run in mode planner" in tr.message and tr.actions == ()
+
+
+def test_run_needs_the_services_alive():
+    sm = machine()
+    sm.service_missing(0.0, "corrector")
+    assert "corrector" in sm.run(0.0, "cpu").message
+    assert sm.run(0.0, "cpu", mode="e2e").ok  # the baseline needs no corrector
+
+
+def test_run_again_after_done_or_failed():
+    sm = machine()
+    in_skill(sm)
+    sm.skill_done(30.0, "full")
+    assert sm.run(40.0, "ram").ok and sm.episode.episode_id == "ep0002"
+
+
+# --- planner -> skill -> done ------------------------------------------------------------------------
+
+
+def test_planner_stop_invokes_the_full_skill_with_the_new_epoch():
+    sm = machine()
+    sm.run(0.0, "cpu")
+    tr = sm.planner_stop(10.0, epoch=1)
+    assert sm.mode is Mode.SKILL and sm.epoch == 2 and sm.controller == "skills"
+    assert of(InvokeSkill, tr) == [InvokeSkill("cpu_extraction", "full", "ep0001", 2)]
+    assert sm.episode.planner_stop_t == 10.0
+
+
+def test_stale_or_misplaced_stop_tokens_are_ignored():
+    sm = machine()
+    assert not sm.planner_stop(0.0, 0).ok  # idle
+    sm.run(0.0, "cpu")
+    assert "epoch 0" in sm.planner_stop(1.0, 0).message
+    assert not sm.corrector_stop(1.0, 1).ok  # not in corrector mode
+    sm.planner_stop(2.0, 1)
+    assert not sm.planner_stop(3.0, 1).ok  # second token of the same planner epoch
+    assert sm.mode is Mode.SKILL and sm.epoch == 2
+
+
+def test_skill_done_finishes_the_episode():
+    sm = machine()
+    in_skill(sm)
+    tr = sm.skill_done(30.0, "full")
+    assert sm.mode is Mode.DONE and sm.controller is None
+    assert of(FinishEpisode, tr) == [FinishEpisode("ep0001", Mode.DONE, "skill done: component placed")]
+    assert [e.mode for e in sm.episode.timeline] == [Mode.PLANNER, Mode.SKILL, Mode.DONE]
+    assert [e.t_end for e in sm.episode.timeline] == [10.0, 30.0, 30.0]
+
+
+def test_skill_events_outside_skill_mode_or_of_another_run_are_ignored():
+    sm = machine()
+    assert not sm.skill_done(0.0, "full").ok
+    in_skill(sm)
+    assert not sm.skill_done(11.0, "resume").ok
+    assert not sm.skill_failed(11.0, "resume", "dropped").ok
+    assert sm.mode is Mode.SKILL
+
+
+# --- failures and the corrector ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("reason", ["grasp_failed", "dropped"])
+def test_correctable_skill_failures_hand_over_to_the_corrector(reason):
+    sm = machine()
+    in_skill(sm)
+    tr = sm.skill_failed(20.0, "full", reason, 17)
+    assert sm.mode is Mode.CORRECTOR and sm.controller == "corrector" and sm.epoch == 3
+    assert of(StopArm, tr) == [] and sm.episode.corrector_attempts == 1
+    assert sm.episode.last_failure == f"skill failed: {reason} at waypoint 17"
+
+
+def test_corrector_stop_resumes_the_skill():
+    sm = machine()
+    in_corrector(sm)
+    tr = sm.corrector_stop(25.0, sm.epoch)
+    assert of(InvokeSkill, tr) == [InvokeSkill("cpu_extraction", "resume", "ep0001", 4)]
+    assert not sm.skill_done(30.0, "full").ok
+    assert sm.skill_done(30.0, "resume").ok and sm.mode is Mode.DONE
+
+
+def test_other_skill_failures_fail_the_episode_with_a_stop():
+    sm = machine()
+    in_skill(sm)
+    tr = sm.skill_failed(20.0, "full", "motion_rejected: IK failed", 3)
+    assert sm.mode is Mode.FAILED
+    assert of(StopArm, tr) == [StopArm(True, "skill failed: motion_rejected: IK failed at waypoint 3")]
+
+
+def test_corrector_attempts_are_limited():
+    sm = machine(LoopConfig(max_corrector_attempts=1))
+    in_corrector(sm)
+    sm.corrector_stop(25.0, sm.epoch)
+    tr = sm.skill_failed(26.0, "resume", "dropped", 21)
+    assert sm.mode is Mode.FAILED and of(StopArm, tr)[0].controlled
+    assert "corrector attempts exhausted (1)" in sm.episode.ended_because
+    assert "dropped at waypoint 21" in sm.episode.ended_because
+
+
+# --- limits, operator, liveliness ---------------------------------------------------------------------
+
+
+def test_episode_time_limit():
+    sm = machine(LoopConfig(episode_time_limit_s=60.0))
+    sm.run(0.0, "cpu")
+    assert sm.tick(59.0).actions == ()
+    tr = sm.tick(61.0)
+    assert sm.mode is Mode.FAILED and of(StopArm, tr)[0].controlled
+    assert sm.episode.ended_because.startswith("time limit")
+    assert machine().tick(1e6).actions == ()  # idle: no limit
+
+
+def test_abort_is_a_controlled_stop():
+    sm = machine()
+    assert not sm.abort(0.0).ok
+    in_skill(sm)
+    tr = sm.abort(12.0)
+    assert sm.mode is Mode.FAILED and of(StopArm, tr) == [StopArm(True, "operator abort")]
+    assert of(FinishEpisode, tr)[0].mode is Mode.FAILED
+
+
+def test_a_needed_service_dying_fails_the_episode():
+    sm = machine()
+    sm.run(0.0, "ram", mode="e2e")
+    assert sm.service_missing(1.0, "corrector").actions == ()  # not needed by e2e
+    tr = sm.service_missing(2.0, "robot_bridge")
+    assert sm.mode is Mode.FAILED and sm.episode.ended_because == "service missing: robot_bridge"
+    assert of(StopArm, tr)
+
+
+def test_estop_is_immediate_and_latched():
+    sm = machine()
+    in_skill(sm)
+    tr = sm.estop(12.0)
+    assert sm.mode is Mode.ESTOP and sm.controller is None
+    assert tr.actions[0] == StopArm(False, "estop")
+    assert of(FinishEpisode, tr)[0].reason == "estop"
+    epoch = sm.epoch
+    assert not sm.run(13.0, "cpu").ok and "reset first" in sm.run(13.0, "cpu").message
+    assert not sm.abort(13.0).ok
+    assert not sm.skill_done(13.0, "full").ok and not sm.planner_stop(13.0, epoch).ok
+    assert sm.tick(1e6).actions == () and sm.service_missing(14.0, "skills").actions == ()
+    again = sm.estop(15.0)
+    assert again.actions == (StopArm(False, "estop"),) and sm.epoch == epoch
+    assert sm.reset(16.0).ok and sm.mode is Mode.IDLE and sm.epoch == epoch + 1
+
+
+def test_estop_from_idle_and_reset_rules():
+    sm = machine()
+    assert sm.reset(0.0).actions == ()  # already idle
+    sm.estop(1.0)
+    assert sm.mode is Mode.ESTOP and sm.epoch == 1
+    sm.reset(2.0)
+    sm.run(3.0, "cpu")
+    assert not sm.reset(4.0).ok  # running: abort first
+
+
+def test_e2e_runs_one_policy_to_placement():
+    sm = machine()
+    tr = sm.run(0.0, "cpu", mode="e2e")
+    assert of(Announce, tr) == [Announce(Mode.E2E, 1, "planner", "ep0001")]
+    assert sm.episode.skill is None and sm.chooser.seen == []
+    assert not sm.planner_stop(5.0, sm.epoch).ok  # no stop token in e2e
+    assert sm.component_placed(9.0).ok and sm.mode is Mode.DONE
+    assert sm.episode.ended_because == "e2e: component placed"
+
+
+def test_placement_detection_only_ends_e2e_episodes():
+    sm = machine()
+    in_skill(sm)
+    assert not sm.component_placed(11.0).ok and sm.mode is Mode.SKILL
+
+
+def test_every_mode_change_increments_the_epoch_once():
+    sm = machine()
+    epochs = [sm.epoch]
+    for step in (lambda: sm.run(0.0, "cpu"), lambda: sm.planner_stop(1.0, sm.epoch),
+                 lambda: sm.skill_failed(2.0, "full", "dropped"), lambda: sm.corrector_stop(3.0, sm.epoch),
+                 lambda: sm.skill_done(4.0, "resume"), lambda: sm.reset(5.0)):
+        tr = step()
+        epochs.append(sm.epoch)
+        assert of(Announce, tr)[0].epoch == sm.epoch
+    assert epochs == [0, 1, 2, 3, 4, 5, 6]
