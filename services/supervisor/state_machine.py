@@ -199,7 +199,7 @@ class SupervisorStateMachine:
         """The skill finished its path (placement included) -> done."""
         if self.mode is not Mode.SKILL or run != self._skill_run:
             return Transition(False, f"skill done ({run}) ignored in mode {self.mode.value}")
-        return Transition(True, "done", tuple(self._finish(t, Mode.DONE, "skill done: component placed")))
+        return Transition(True, "done", tuple(self._finish(t, Mode.DONE, "skill done: placement path finished")))
 
     def skill_failed(self, t: float, run: SkillRun, reason: str, waypoint_index: int = -1) -> Transition:
         """A failed skill: grasp_failed/dropped -> corrector (within the attempt limit); else failed."""

@@ -120,7 +120,7 @@ def test_skill_done_finishes_the_episode():
     in_skill(sm)
     tr = sm.skill_done(30.0, "full")
     assert sm.mode is Mode.DONE and sm.controller is None
-    assert of(FinishEpisode, tr) == [FinishEpisode("ep0001", Mode.DONE, "skill done: component placed")]
+    assert of(FinishEpisode, tr) == [FinishEpisode("ep0001", Mode.DONE, "skill done: placement path finished")]
     assert [e.mode for e in sm.episode.timeline] == [Mode.PLANNER, Mode.SKILL, Mode.DONE]
     assert [e.t_end for e in sm.episode.timeline] == [10.0, 30.0, 30.0]
 
