@@ -30,8 +30,9 @@ def stopping_distance_bound(v: float, a0: float, amax: float, jmax: float) -> fl
 @settings(max_examples=30, deadline=None)
 def test_controlled_stop_halts_within_stopping_distance(ticks):
     ex, before = moving_path(ticks)
-    v, a, _ = before.linear_derivatives()
-    speed, accel = float(np.linalg.norm(before.velocities[-1][:3])), float(a[max(len(a) - 4, 0)])
+    p = before.poses[-3:, :3]  # (3, 3) last positions: the acceleration at the stop command
+    accel = np.linalg.norm(p[2] - 2 * p[1] + p[0]) / ex.dt**2 + 2 * LIMITS.max_linear_jerk * ex.dt
+    speed = float(np.linalg.norm(before.velocities[-1][:3]))
     ex.stop(controlled=True)
     after = run(ex)
     travelled = np.sum(np.linalg.norm(np.diff(after.poses[:, :3], axis=0), axis=1))

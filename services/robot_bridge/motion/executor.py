@@ -171,11 +171,12 @@ class MotionExecutor:
         self._velocity = np.array(velocity, dtype=float)
 
     def _command_start(self, measured: np.ndarray, reference: np.ndarray | None) -> np.ndarray:
-        """Where a new command starts: the reference, unless the arm is farther than the resync bounds."""
-        if reference is None:
+        """Where a new command starts: the reference, unless the arm's tracking error (measured vs the
+        setpoint) exceeds the resync bounds, then the measured pose."""
+        if reference is None or self._pose is None:
             return measured
-        far = np.linalg.norm(measured[:3] - reference[:3]) > self.limits.resync_distance
-        turned = np.linalg.norm(P.orientation_error(reference, measured)) > self.limits.resync_angle
+        far = np.linalg.norm(measured[:3] - self._pose[:3]) > self.limits.resync_distance
+        turned = np.linalg.norm(P.orientation_error(self._pose, measured)) > self.limits.resync_angle
         return measured if far or turned else reference
 
 

@@ -25,7 +25,7 @@ class MotionLimits:
     servo_max_step_dt: float = 0.5  # s, longest accepted servo step (2 Hz policies)
     servo_max_step_translation: float = 0.02  # m, largest accepted |[dx,dy,dz]| of one servo step
     servo_max_step_rotation: float = 0.2  # rad, largest accepted |[drx,dry,drz]| of one servo step
-    resync_distance: float = 0.01  # m, setpoint-to-measured gap beyond which a command starts at measured
+    resync_distance: float = 0.01  # m, tracking error (setpoint vs measured) beyond which a command starts at measured
     resync_angle: float = 0.05  # rad, the same for orientation
     gripper_dwell: float | None = None  # s, continue after a gripper action without a settle report; None: wait
 

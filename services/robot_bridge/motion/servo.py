@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization
+from ruckig import InputParameter, Ruckig, RuckigError, Synchronization, Trajectory
 
 from geometry import pose as P
 from services.robot_bridge.motion import _so3
@@ -68,7 +68,7 @@ class ServoTracker:
         self._vmax = [limits.max_linear_speed * AXIS_SHARE] * 3 + [limits.max_angular_speed * AXIS_SHARE] * 3
         self._amax = [limits.max_linear_accel * AXIS_SHARE] * 3 + [limits.max_angular_accel * AXIS_SHARE] * 3
         self._jmax = [limits.max_linear_jerk * AXIS_SHARE] * 3 + [limits.max_angular_jerk * AXIS_SHARE] * 3
-        self._ruckig, self._inp, self._out = Ruckig(6, dt), InputParameter(6), OutputParameter(6)
+        self._ruckig, self._inp, self._trajectory = Ruckig(6), InputParameter(6), Trajectory(6)
         self._inp.synchronization = Synchronization.No
         self._vmin = [-v for v in self._vmax]
         self._amax_np = np.array(self._amax) * BRAKING_SHARE
@@ -117,9 +117,9 @@ class ServoTracker:
         self._t += self.dt
         target, velocity = self._reference(self._t)
         self._inp.target_position, self._inp.target_velocity = target, velocity
-        result = self._update()
-        self.finished = result == Result.Finished and self._t >= self._step_dt * (len(self._ref) - 1)
-        return *self._current_pose(), list(self._out.new_velocity), gripper
+        reached = self._update()
+        self.finished = reached and self._t >= self._step_dt * (len(self._ref) - 1)
+        return *self._current_pose(), list(self._inp.current_velocity), gripper
 
     def _reference(self, t: float) -> tuple[list[float], list[float]]:
         """Reference coordinates (6,) at t and their rate (6,), the rate capped so it can stop at the end."""
@@ -141,17 +141,29 @@ class ServoTracker:
         self._last_gripper = float(self._gripper[k])
         return self._last_gripper
 
-    def _update(self) -> Result:
-        """Track (reference, reference velocity) without backing up; chase the pose alone if infeasible."""
+    def _update(self) -> bool:
+        """Track (reference, reference velocity) without backing up; chase the pose alone if infeasible.
+
+        Replans from the current state every tick and samples one dt ahead (explicit, instead of the
+        online ``update``, whose internal clock drifted from its trajectory in some re-targeted cases).
+        Returns True when the filter has reached its target.
+        """
         inp = self._inp
         inp.min_velocity, inp.max_velocity = self._no_reversal_bounds(inp.target_velocity, inp.current_velocity)
-        try:
-            result = self._ruckig.update(inp, self._out)
-        except RuckigError:
+        if not self._plan():
             inp.target_velocity, inp.min_velocity, inp.max_velocity = [0.0] * 6, self._vmin, self._vmax
-            result = self._chase()
-        self._out.pass_to_input(inp)
-        return result
+            if not self._plan():
+                raise PlanningFailed(f"servo tracking failed from {inp}")
+        p, v, a = self._trajectory.at_time(self.dt)
+        self._set_state(list(p), list(v), list(a))
+        return self._trajectory.duration <= self.dt
+
+    def _plan(self) -> bool:
+        try:
+            self._ruckig.calculate(self._inp, self._trajectory)
+        except (RuckigError, ValueError):  # ValueError: an error code the binding cannot name
+            return False
+        return True
 
     def _no_reversal_bounds(self, target_v: list[float], current_v: list[float]) -> tuple[list[float], list[float]]:
         """Per-axis velocity bounds forbidding motion against the reference velocity's direction."""
@@ -162,12 +174,6 @@ class ServoTracker:
             elif v < 0.0:
                 vmax[i] = max(0.0, current_v[i])
         return vmin, vmax
-
-    def _chase(self) -> Result:
-        try:
-            return self._ruckig.update(self._inp, self._out)
-        except RuckigError as err:
-            raise PlanningFailed(f"servo tracking: {err}") from err
 
     def _set_state(self, position: list[float], velocity: list[float], accel: list[float]) -> None:
         self._inp.current_position, self._inp.current_velocity = position, velocity
