@@ -86,7 +86,9 @@ FAST = dict(speed=0.25, accel=2.0, blend=0.002)
 class CpuTask(Task):
     name = "cpu"
     component_body = "cpu"
-    tolerance = PregraspTolerance(position_mm=3.0, yaw_deg=3.0)
+    # Measured (tests/sim/bench_sim.py): -2 mm along x and +-4 mm along y succeed, but +2 mm along x
+    # (the finger lands on the paddle ridge), -2 mm along y and +3 deg fail. Tight: see the report.
+    tolerance = PregraspTolerance(position_mm=1.0, yaw_deg=1.0)
 
     def build(self, spec: mujoco.MjSpec) -> None:
         socket = spec.worldbody.add_body(name="cpu_socket")

@@ -50,7 +50,9 @@ FAST = dict(speed=0.25, accel=2.0, blend=0.002)
 class RamTask(Task):
     name = "ram"
     component_body = "ram_module"
-    tolerance = PregraspTolerance(position_mm=1.5, yaw_deg=3.0)  # across-slot bound; 7 mm along the slot
+    # Measured (tests/sim/bench_sim.py): +-2 mm across the slot (4-6 mm fail), +-6 mm along it (8 mm
+    # lands a finger on a latch tower), +-10 deg yaw all succeed.
+    tolerance = PregraspTolerance(position_mm=2.0, yaw_deg=10.0)
 
     def build(self, spec: mujoco.MjSpec) -> None:
         slot = spec.worldbody.add_body(name="ram_slot")
