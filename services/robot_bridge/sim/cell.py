@@ -194,6 +194,13 @@ class SimCell:
             raise SimError("reset() first")
         return self._task.pregrasp_pose(self._placement)
 
+    def grasp_pose(self) -> np.ndarray:
+        """TCP pose (6,) that grasps the active component where it lies now (privileged: for the
+        scripted corrector's regrasp). In its seat: the reference skill's pick pose."""
+        if self._placement is None:
+            raise SimError("reset() first")
+        return self._task.grasp_pose(self.data)
+
     def _grasp_contacts(self) -> GraspContacts:
         comp = self._task.component_geoms
         contacts = GraspContacts()

@@ -38,6 +38,14 @@ SIDE_CAMERA = "side"
 TCP_OFFSET = 0.145
 FINGERTIP_BELOW_TCP_OPEN = 0.0045
 FINGERTIP_BELOW_TCP_CLOSED = 0.0176
+# (pad gap m, fingertip depth below the TCP m), measured: open, 58 mm, on a 40 mm part, on a 4 mm plate, closed.
+_FINGERTIP_DEPTH_TABLE = ((0.0, 0.0176), (0.004, 0.0172), (0.040, 0.0155), (0.058, 0.013), (0.085, 0.0045))
+
+
+def fingertip_below_tcp(width: float) -> float:
+    """Depth (m) of the lowest fingertip point below the TCP along the approach axis, closed to ``width`` (m)."""
+    gaps, depths = zip(*_FINGERTIP_DEPTH_TABLE, strict=True)
+    return float(np.interp(width, gaps, depths))
 
 TABLE_SIZE = (0.6, 0.6, 0.02)  # half extents, m; the table top is the z = 0 plane of the base frame
 TABLE_CENTER = (0.15, -0.35)

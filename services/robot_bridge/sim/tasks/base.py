@@ -116,6 +116,11 @@ class Task(abc.ABC):
     def pregrasp_pose(self, placement: Placement) -> np.ndarray: ...
 
     @abc.abstractmethod
+    def grasp_pose(self, data: mujoco.MjData) -> np.ndarray:
+        """TCP pose (6,) that grasps the component where it lies now (privileged, for a regrasp): in its
+        seat, the reference skill's pick pose; lying free, a tool-down grasp at its centre."""
+
+    @abc.abstractmethod
     def reference_skill(self, placement: Placement) -> ReferenceSkill: ...
 
     @property

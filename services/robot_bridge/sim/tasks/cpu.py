@@ -25,6 +25,7 @@ from .. import frames
 from ..placements import Placement
 from ..scene import BOARD_TOP_Z, FINGERTIP_BELOW_TCP_CLOSED
 from .base import HARD_CONTACT, GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
+from .grasp import free_grasp_pose
 from .tray import Tray
 
 _BOX = mujoco.mjtGeom.mjGEOM_BOX
@@ -232,6 +233,11 @@ class CpuTask(Task):
 
     def pregrasp_pose(self, placement: Placement) -> np.ndarray:
         return frames.tool_down(placement_frame(placement, BOARD_TOP_Z), PREGRASP)
+
+    def grasp_pose(self, data: mujoco.MjData) -> np.ndarray:
+        if not self.out_of_seat(data):
+            return frames.tool_down(self._frame, [0.0, 0.0, CPU_GRASP_Z])
+        return free_grasp_pose(body_pose(data, self._cpu), CPU_HALF, frames.tool_down(self._frame, PREGRASP))
 
     def reference_skill(self, placement: Placement) -> ReferenceSkill:
         frame = placement_frame(placement, BOARD_TOP_Z)

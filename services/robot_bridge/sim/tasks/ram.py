@@ -17,6 +17,7 @@ from .. import frames
 from ..placements import Placement
 from ..scene import BOARD_TOP_Z
 from .base import HARD_CONTACT, GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
+from .grasp import free_grasp_pose
 from .tray import Tray
 
 _BOX = mujoco.mjtGeom.mjGEOM_BOX
@@ -126,6 +127,11 @@ class RamTask(Task):
     def pregrasp_pose(self, placement: Placement) -> np.ndarray:
         frame = placement_frame(placement, BOARD_TOP_Z)
         return frames.tool_down(frame, [0.0, 0.0, GRASP_TCP_Z + PREGRASP_HEIGHT])
+
+    def grasp_pose(self, data: mujoco.MjData) -> np.ndarray:
+        if not self.out_of_seat(data):
+            return frames.tool_down(self._frame, [0.0, 0.0, GRASP_TCP_Z])
+        return free_grasp_pose(body_pose(data, self._module), MODULE_HALF, frames.tool_down(self._frame, [0.0, 0.0, GRASP_TCP_Z]))
 
     def reference_skill(self, placement: Placement) -> ReferenceSkill:
         start = self.pregrasp_pose(placement)

@@ -1,0 +1,46 @@
+"""Privileged grasp of a box-shaped component lying free (after a drop): tool down at its centre,
+the fingers closing across its smallest horizontal dimension, the fingertips clear of what it rests on."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from geometry import pose as P
+
+from .. import frames
+from ..scene import fingertip_below_tcp
+
+MM = 1e-3
+TIP_CLEARANCE = 1.5 * MM  # closed fingertips this far above the component's lowest point
+MAX_TIP_DEPTH = 15 * MM  # and at most this far below its top (tall parts: grasp the upper part)
+MAX_GRASP_WIDTH = 80 * MM  # a dimension wider than this is not grippable (2F-85 opens to 85 mm)
+SAME_WIDTH = 1 * MM  # dimensions within this count as equally good (square parts: 4 yaw options)
+
+
+def free_grasp_pose(component: np.ndarray, half: tuple[float, float, float], reference: np.ndarray) -> np.ndarray:
+    """TCP pose (6,) grasping a box of half extents ``half`` at ``component`` (6,); among the symmetric
+    options, the yaw closest to the tool pose ``reference`` (6,)."""
+    rot = P.rotvec_to_matrix(component[3:6])  # (3, 3), columns: the box axes in the base frame
+    half_arr = np.asarray(half, dtype=float)
+    up = int(np.argmax(np.abs(rot[2])))
+    sides = [i for i in range(3) if i != up and 2 * half_arr[i] < MAX_GRASP_WIDTH]
+    if not sides:
+        sides = [i for i in range(3) if i != up]
+    narrowest = min(half_arr[i] for i in sides)
+    axes = [i for i in sides if 2 * (half_arr[i] - narrowest) <= SAME_WIDTH]
+    ref_y = P.rotvec_to_matrix(reference[3:6])[:, 1]
+    ref_yaw = np.arctan2(ref_y[0], -ref_y[1])
+    best = None
+    for i in axes:
+        a = rot[:, i]
+        base_yaw = np.arctan2(a[0], -a[1])  # tool y (closing axis) along the box axis
+        for yaw in (base_yaw, base_yaw + np.pi):
+            err = abs(np.angle(np.exp(1j * (yaw - ref_yaw))))
+            if best is None or err < best[0]:
+                best = (err, yaw, 2 * half_arr[i])
+    _, yaw, width = best
+    extent = float(np.abs(rot[2]) @ half_arr)  # half height of the box along base z
+    bottom, top = component[2] - extent, component[2] + extent
+    tip_z = max(bottom + TIP_CLEARANCE, top - MAX_TIP_DEPTH)
+    tcp_z = tip_z + fingertip_below_tcp(width)
+    return frames.tool_down(frames.fixture_pose(component[0], component[1], 0.0, float(yaw)), [0.0, 0.0, tcp_z])

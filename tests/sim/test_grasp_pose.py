@@ -1,0 +1,63 @@
+"""grasp_pose(): the reference pick pose while the component sits in its seat; a tool-down grasp at
+its centre (closing across a grippable side, the yaw option nearest the pre-grasp) once it lies free."""
+
+import numpy as np
+import pytest
+
+from geometry import pose as P
+from services.robot_bridge.sim import frames
+from services.robot_bridge.sim import placements as PL
+from services.robot_bridge.sim.scene import fingertip_below_tcp
+from services.robot_bridge.sim.tasks.grasp import TIP_CLEARANCE, free_grasp_pose
+
+MM = 1e-3
+
+
+def _yaw(tool_pose: np.ndarray) -> float:
+    y = P.rotvec_to_matrix(tool_pose[3:6])[:, 1]
+    return float(np.rad2deg(np.arctan2(y[0], -y[1])))
+
+
+@pytest.mark.parametrize("task", ["cpu", "ram"])
+def test_in_seat_grasp_pose_is_the_reference_pick_pose(cell, task):
+    placement = PL.paper8()[3]
+    cell.reset(task, placement)
+    skill = cell.task.reference_skill(placement)
+    grasp_wp = skill.waypoints[skill.pick_index - 1]  # the close before the pick-up
+    assert grasp_wp.gripper == 1.0
+    assert np.allclose(cell.grasp_pose(), np.array(grasp_wp.pose), atol=1e-9)
+
+
+def test_square_plate_takes_the_yaw_option_nearest_the_reference():
+    plate = np.concatenate([[0.3, -0.4, 0.003], P.matrix_to_rotvec(frames.yaw_matrix(np.deg2rad(50.0)))])
+    reference = frames.tool_down(frames.fixture_pose(0.0, 0.0, 0.0, 0.0), [0.3, -0.4, 0.07])
+    pose = free_grasp_pose(plate, (0.02, 0.02, 0.003), reference)
+    assert _yaw(pose) == pytest.approx(-40.0)
+    assert np.allclose(pose[:2], plate[:2])
+    assert pose[2] == pytest.approx(TIP_CLEARANCE + fingertip_below_tcp(0.04))
+    assert P.rotvec_to_matrix(pose[3:6])[2, 2] == pytest.approx(-1.0)  # tool down
+
+
+def test_flat_dimm_is_grasped_across_its_height_not_its_length():
+    # Lying on its face (thickness vertical): close across the 30 mm height, pads along the 36 mm length.
+    flat = np.array([0.3, -0.4, 0.002, np.pi / 2, 0.0, 0.0])  # body y (thickness) -> base z
+    reference = frames.tool_down(frames.fixture_pose(0.0, 0.0, 0.0, np.deg2rad(170.0)), [0.3, -0.4, 0.07])
+    pose = free_grasp_pose(flat, (0.018, 0.002, 0.015), reference)
+    closing = P.rotvec_to_matrix(pose[3:6])[:, 1]
+    assert abs(closing @ np.array([0.0, 0.0, 1.0])) < 1e-9
+    assert abs(abs(closing @ P.rotvec_to_matrix(flat[3:6])[:, 2]) - 1.0) < 1e-9  # along the module's height
+    assert abs(_yaw(pose) - 180.0) < 1e-6 or abs(_yaw(pose) + 180.0) < 1e-6
+
+
+def test_dropped_cpu_grasp_pose_is_at_its_centre(cell):
+    from .test_grasp import _pick
+
+    _pick(cell, "cpu", PL.paper8()[1])
+    cell.knock_out()
+    cell.step(int(1.5 / cell.config.timestep))
+    truth = cell.truth()
+    assert truth["component_out_of_seat"] and not truth["component_held"]
+    pose, comp = cell.grasp_pose(), truth["component_pose"]
+    assert np.linalg.norm(pose[:2] - comp[:2]) < 1e-9
+    assert P.rotvec_to_matrix(pose[3:6])[2, 2] == pytest.approx(-1.0)
+    assert pose[2] - fingertip_below_tcp(0.04) > comp[2] - 0.003  # closed tips above the plate's bottom
