@@ -49,7 +49,13 @@ class PathRun:
         self._state = (0.0, 0.0, 0.0)  # s, ds/dt, d2s/dt2
         self._brake: Brake | None = None
         self.waypoint_index = -1
-        self.finished = not self._spans and not self._rests[0].node.gripper
+        self._braked = False  # a controlled stop has brought the path to rest
+
+    @property
+    def finished(self) -> bool:
+        """At rest for good: braked, or past the last rest with no gripper action outstanding."""
+        idle = self._waited is None and not self._pending
+        return self._braked or (idle and self._next_rest == len(self._rests))
 
     @property
     def waiting_gripper(self) -> bool:
@@ -67,7 +73,7 @@ class PathRun:
     def brake(self) -> None:
         """Start a controlled stop along the path from the current state."""
         if self.waiting_gripper or self.finished:
-            self.finished = True
+            self._braked = True
             return
         amax, jmax = self._span_accel[min(self._span, len(self._span_accel) - 1)]
         s, v, a = self._state
@@ -85,6 +91,8 @@ class PathRun:
         return PathSample(pos, quat, linear, (dang[0] * v, dang[1] * v, dang[2] * v), gripper)
 
     def _advance(self) -> float | None:
+        if self.finished:
+            return None
         if self._brake is not None:
             self._step_brake()
             return None
@@ -104,10 +112,7 @@ class PathRun:
         self._t, self._next_rest = rest.t, self._next_rest + 1
         self._state = (rest.node.s, 0.0, 0.0)
         self._pending = list(rest.node.gripper)
-        if self._pending:
-            return self._emit()
-        self.finished = self._next_rest == len(self._rests)
-        return None
+        return self._emit() if self._pending else None
 
     def _emit(self) -> float:
         self._waited = 0.0
@@ -117,8 +122,6 @@ class PathRun:
         self._waited += self.dt
         if self._dwell is not None and self._waited >= self._dwell:
             self._waited = None
-        if self._waited is None and not self._pending:
-            self.finished = self._next_rest == len(self._rests)
         return None
 
     def _sample(self, t: float) -> tuple[float, float, float]:
@@ -135,7 +138,7 @@ class PathRun:
         self._state = (s, v[0] if s < self.path.length else 0.0, a[0])
         if self._brake.done or s >= self.path.length:
             self._state = (s, 0.0, 0.0)
-            self.finished = True
+            self._braked = True
 
     def _update_waypoint(self, s: float) -> None:
         nodes = self.path.nodes

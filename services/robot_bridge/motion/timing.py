@@ -22,6 +22,7 @@ from services.robot_bridge.motion.path import (
 
 FEASIBILITY_MARGIN = 1e-6  # relative slack left in each span's velocity change distance
 BISECTION_STEPS = 60  # iterations of the knot-velocity and corner-speed bisections
+STRAIGHT_GAIN = 1e-9  # direction change per metre below which a corner counts as straight
 OVERSHOOT_TOLERANCE = 1e-9  # m, how far a planned span may leave its interval before it is refused
 
 
@@ -131,7 +132,7 @@ def _corner_speed(piece: BlendPiece, limits: MotionLimits, accel: float, tangent
 
 
 def _corner_budget_speed(gain: float, k1: float, k2: float, tangential: float, acc: float, jerk: float) -> float:
-    if gain <= 0.0:
+    if gain <= STRAIGHT_GAIN:
         return math.inf
     v_acc = math.sqrt(acc / (gain * k1))
     lo, hi = 0.0, v_acc
