@@ -61,6 +61,8 @@ def all_examples() -> list[m.Message]:
         m.CommandRejected(t=1.0, seq=1, key="selfvla/cell0/robot/cmd/servo", reason="stale epoch"),
         m.SkillInvoke(skill="cpu_extraction", run="resume", episode_id="ep-1", epoch=4),
         m.SkillInvokeReply(accepted=True),
+        m.SkillSelectRequest(instruction="extract the CPU"),
+        m.SkillSelection(skill="cpu_extraction", task="cpu", refused=False, scores={"cpu_extraction": 0.8}),
         m.SkillStatus(t=2.0, seq=1, skill="cpu_extraction", episode_id="ep-1", run="full", state="running",
                       waypoint_index=3, total=23),
         m.StopTokenEvent(source="planner", epoch=2, obs_seq=99, gripper_value=254.2, t=3.0),
@@ -73,7 +75,7 @@ def all_examples() -> list[m.Message]:
         m.ServiceStatus(service="robot_bridge", uptime_s=3.0, received=10, rejected=2,
                         rejected_by_reason={"invalid": 2}, last_error="x", extra={"motion": "idle"}),
         m.GroundTruth(t=1.0, seq=1, task="cpu", flags={"lever_unlocked": False}, component_pose=HOME_POSE,
-                      pregrasp_pose=HOME_POSE, pregrasp_tolerance_m=0.005),
+                      pregrasp_pose=HOME_POSE, pregrasp_tolerance_m=0.005, grasp_pose=HOME_POSE),
         m.Perturbation(kind="knock_out", at="placement"),
         m.SimReset(task="cpu", split="test", seed=4),
     ]

@@ -52,6 +52,8 @@ class Keys:
     @property
     def skills_invoke(self) -> str: return self._k("skills", "invoke")
     @property
+    def skills_select(self) -> str: return self._k("skills", "select")
+    @property
     def skills_status(self) -> str: return self._k("skills", "status")
 
     # policies

@@ -206,6 +206,22 @@ class SkillInvokeReply(Message):
     reason: Annotated[str, Field(max_length=300)] = ""
 
 
+class SkillSelectRequest(Message):
+    SCHEMA = "skills.select_request"
+    instruction: Annotated[str, Field(min_length=1, max_length=300)]
+
+
+class SkillSelection(Message):
+    """The skill engine's answer to ``skills/select``: the paper's k = argmax_k psi_k(f_l(l))."""
+
+    SCHEMA = "skills.selection"
+    skill: Name | None
+    task: Literal["cpu", "ram"] | None
+    refused: bool
+    reason: Annotated[str, Field(max_length=300)] = ""
+    scores: dict[str, Finite] = Field(default_factory=dict)
+
+
 class SkillStatus(Message):
     SCHEMA = "skills.status"
     t: Seconds
@@ -255,6 +271,8 @@ class ModeAnnouncement(Message):
     epoch: Epoch
     controller: Name | None = None
     episode_id: Annotated[str, Field(max_length=64)] = ""
+    task: Literal["cpu", "ram"] | None = None
+    instruction: Annotated[str, Field(max_length=300)] = ""  # the language instruction of the episode
     t: Seconds
 
 
@@ -298,7 +316,8 @@ class ControlReply(Message):
     message: Annotated[str, Field(max_length=2000)] = ""
     mode: Mode | None = None
     epoch: Epoch | None = None
-    report: EpisodeReport | None = None
+    episode_id: Annotated[str, Field(max_length=64)] = ""  # the running (or last) episode
+    report: EpisodeReport | None = None  # the last finished episode's report
 
 
 # --- service introspection ---------------------------------------------------------------------
@@ -331,8 +350,10 @@ class GroundTruth(Message):
     task: Literal["cpu", "ram"]
     flags: dict[str, bool]
     component_pose: Pose
-    pregrasp_pose: Pose
+    pregrasp_pose: Pose  # where the skill must start (the valid pre-grasp region's centre)
     pregrasp_tolerance_m: Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
+    pregrasp_tolerance_rad: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 0.05
+    grasp_pose: Pose  # TCP pose that grasps the component where it lies now (for a regrasp)
 
 
 class Perturbation(Message):
@@ -353,6 +374,6 @@ class SimReset(Message):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     RobotState, CameraImage, Observation, ServoChunk, PathWaypoint, PathCommand, GripperCommand,
     StopCommand, DropMonitorCommand, MotionProgress, DropEvent, CommandRejected, SkillInvoke,
-    SkillInvokeReply, SkillStatus, StopTokenEvent, ModeAnnouncement, ControlRequest, TimelineEntry,
+    SkillInvokeReply, SkillSelectRequest, SkillSelection, SkillStatus, StopTokenEvent, ModeAnnouncement, ControlRequest, TimelineEntry,
     EpisodeReport, ControlReply, StatusQuery, ServiceStatus, GroundTruth, Perturbation, SimReset,
 )

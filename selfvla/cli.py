@@ -48,8 +48,29 @@ def _cmd_demo(args) -> int:
 def _cmd_bench(args) -> int:
     from selfvla import bench
 
-    result = {"codec": bench.bench_codec, "bus": bench.bench_bus}[args.what]()
+    if args.what == "sim":
+        from selfvla import bench_sim
+
+        result = {"speed": bench_sim.speed(), "drop_monitor": bench_sim.drop_latency()}
+    else:
+        result = {"codec": bench.bench_codec, "bus": bench.bench_bus}[args.what]()
     print(json.dumps({args.what: result}, indent=None if args.json else 2))
+    return 0
+
+
+def _cmd_skills_record(args) -> int:
+    from selfvla.skills_cli import record
+
+    path = record(args.task, args.source, args.out, args.seed)
+    print(f"wrote {path}")
+    return 0
+
+
+def _cmd_sim_snapshot(args) -> int:
+    from services.robot_bridge.sim.snapshot import snapshot
+
+    snapshot(args.task, args.seed, args.out)
+    print(f"wrote {args.out} (wrist | side, {args.task}, seed {args.seed})")
     return 0
 
 
@@ -73,13 +94,38 @@ def build_parser() -> argparse.ArgumentParser:
     ctl_parser.set_defaults(fn=_cmd_ctl)
     demo = sub.add_parser("demo", help="the main job: bring the cell up, run one episode, bring it down")
     demo.add_argument("--task", choices=["cpu", "ram"], default="cpu")
+    demo.add_argument("--mode", choices=["selfvla", "e2e"], default="selfvla")
+    demo.add_argument("--planner", choices=["scripted", "torch"], default="scripted",
+                      help="policy backend of the planner and the corrector")
+    demo.add_argument("--seed", type=int, default=0, help="placement seed")
+    demo.add_argument("--split", choices=["paper8", "train", "test"], default="test",
+                      help="placement distribution (test: held out)")
+    demo.add_argument("--stop-offset-mm", type=float, default=0.0,
+                      help="scripted planner stops this far from the pre-grasp pose (tolerance studies)")
+    demo.add_argument("--knock-out", action="store_true",
+                      help="knock the component out of the gripper during placement (recovery)")
+    demo.add_argument("--pacing", choices=["fast", "realtime"], default="fast")
+    demo.add_argument("--timeout", type=float, default=900.0, help="seconds to wait for the report")
     demo.add_argument("--json", action="store_true")
-    demo.add_argument("--config")
+    demo.add_argument("--config", help="base cell config (default deploy/config/sim.yaml)")
     demo.set_defaults(fn=_cmd_demo)
     bench = sub.add_parser("bench", help="benchmarks that print numbers")
-    bench.add_argument("what", choices=["codec", "bus"])
+    bench.add_argument("what", choices=["codec", "bus", "sim"])
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(fn=_cmd_bench)
+    skills = sub.add_parser("skills", help="the skill library").add_subparsers(dest="skills_cmd", required=True)
+    rec = skills.add_parser("record", help="turn a recorded pose sequence into a skill file")
+    rec.add_argument("--task", choices=["cpu", "ram"], required=True)
+    rec.add_argument("--source", default="sim", help="'sim' (the scripted operator) or a JSON recording file")
+    rec.add_argument("--seed", type=int, default=0, help="training placement (paper8 index) for --source sim")
+    rec.add_argument("--out", help="skill file (default: services/skills/library/<name>.json)")
+    rec.set_defaults(fn=_cmd_skills_record)
+    sim = sub.add_parser("sim", help="simulated cell tools").add_subparsers(dest="sim_cmd", required=True)
+    snap = sim.add_parser("snapshot", help="write both camera images side by side to a PNG")
+    snap.add_argument("--task", choices=["cpu", "ram"], default="cpu")
+    snap.add_argument("--seed", type=int, default=0)
+    snap.add_argument("--out", required=True)
+    snap.set_defaults(fn=_cmd_sim_snapshot)
     return parser
 
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
-from schemas.messages import ControlReply, ControlRequest
+from schemas.messages import ControlReply, ControlRequest, EpisodeReport
 from selfvla.bus_client import CellUnreachable, cell_status, query, tool_session
 from services.common.config import load_config
 
@@ -23,6 +24,8 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     run.add_argument("--seed", type=int)
     run.add_argument("--json", action="store_true")
     run.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the report")
+    run.add_argument("--knock-out", action="store_true",
+                     help="simulation: knock the component out of the gripper during placement")
     for name, text in (("abort", "controlled stop, episode failed"),
                        ("estop", "immediate stop; motion refused until reset"), ("reset", "leave estop")):
         p = sub.add_parser(name, help=text)
@@ -52,10 +55,10 @@ def run_command(args: argparse.Namespace) -> int:
                 status = cell_status(session, cell)
                 print(json.dumps(status)) if args.json else _print_status(status)
                 return 0 if status["ok"] else 1
-            request = ControlRequest(command=args.command, task=getattr(args, "task", None),
-                                     mode=getattr(args, "mode", "selfvla"), seed=getattr(args, "seed", None))
-            timeout = getattr(args, "timeout", 5.0)
-            reply = query(session, cell.keys.supervisor_ctl, request, ControlReply, timeout)
+            if args.command == "run":
+                return _run_episode(session, cell, args)
+            request = ControlRequest(command=args.command)
+            reply = query(session, cell.keys.supervisor_ctl, request, ControlReply, 5.0)
     except CellUnreachable as exc:
         print(json.dumps({"ok": False, "error": str(exc)}) if getattr(args, "json", False) else f"error: {exc}",
               file=sys.stdout if getattr(args, "json", False) else sys.stderr)
@@ -67,6 +70,53 @@ def run_command(args: argparse.Namespace) -> int:
         if reply.report is not None:
             print(reply.report.model_dump_json(indent=2))
     return 0 if reply.ok else 1
+
+
+def wait_for_report(session, cell, episode_id: str, timeout_s: float) -> EpisodeReport:
+    """Poll the supervisor until the episode's report is there."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        status = query(session, cell.keys.supervisor_ctl, ControlRequest(command="status"), ControlReply, 5.0)
+        if status.report is not None and status.report.episode_id == episode_id:
+            return status.report
+        time.sleep(0.25)
+    raise CellUnreachable(f"episode {episode_id} did not report within {timeout_s:.0f} s")
+
+
+def start_episode(session, cell, task: str, mode: str = "selfvla", seed: int | None = None,
+                  options: dict | None = None) -> ControlReply:
+    request = ControlRequest(command="run", task=task, mode=mode, seed=seed, options=options or {})
+    return query(session, cell.keys.supervisor_ctl, request, ControlReply, 15.0)
+
+
+def _run_episode(session, cell, args) -> int:
+    options = {"knock_out": "placement"} if getattr(args, "knock_out", False) else {}
+    reply = start_episode(session, cell, args.task, args.mode, args.seed, options)
+    if not reply.ok:
+        print(reply.model_dump_json() if args.json else f"refused: {reply.message}")
+        return 1
+    report = wait_for_report(session, cell, reply.episode_id, args.timeout)
+    if args.json:
+        print(json.dumps(report_json(report)))
+    else:
+        print_report(report)
+    return 0 if report.final_success else 1
+
+
+def report_json(report: EpisodeReport) -> dict:
+    return report.model_dump(mode="json")
+
+
+def print_report(report: EpisodeReport) -> None:
+    mark = {True: "yes", False: "no"}
+    print(f"episode {report.episode_id}: {report.task} ({report.mode}), planner={report.planner} "
+          f"corrector={report.corrector or '-'} seed={report.seed}")
+    print(f"  approaching: {mark[report.approaching]}  disassembly: {mark[report.disassembly]}  "
+          f"final success: {mark[report.final_success]}  ({report.duration_s:.1f} s)")
+    for e in report.timeline:
+        end = f"{e.t_end:7.2f}" if e.t_end is not None else "      -"
+        print(f"    {e.mode.value:<10} {e.t_start:7.2f} .. {end}  {e.note}")
+    print(f"  ended because: {report.ended_because}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,22 +1,37 @@
-"""The policy runtime the planner and the corrector share: a thin Zenoh edge around a policy backend.
+"""The policy runtime the planner and the corrector share: a thin Zenoh edge around a backend.
 
-The service follows the supervisor's mode: when the mode names this role as the controller, each fresh
-observation goes to the backend and the resulting action chunk to the bridge, stamped with the current
-epoch. Backends (scripted, torch, openpi, openvla) plug in behind :class:`vla.backend.PolicyBackend`.
+When the supervisor's mode names this role as the controller, each due observation goes to the
+backend (in this service's own loop, never in a Zenoh callback) and the resulting chunk to the
+bridge, stamped with the current epoch; the stop token is published on ``<role>/stop``.
 """
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
-from schemas.messages import ModeAnnouncement, Observation
+from pydantic import Field
+
+from schemas.messages import GroundTruth, ModeAnnouncement, Observation, ServoChunk, StopTokenEvent
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
+from vla.runtime import ChunkRunner, RuntimeConfig
 
 
 class PolicyServiceConfig(Frozen):
-    # Policy backend name; none means the service only follows the bus (no backend configured yet).
-    backend: Literal["none"] = "none"
+    # Policy backend: scripted (privileged, simulation only) or torch (the project's compact VLA).
+    backend: Literal["scripted", "torch"] = "scripted"
+    runtime: RuntimeConfig = RuntimeConfig()
+    # Settings of the scripted backend (fields of vla.backends.scripted.ScriptedConfig).
+    scripted: dict[str, Any] = Field(default_factory=dict)
+
+
+def make_backend(role: str, config: PolicyServiceConfig):
+    if config.backend == "scripted":
+        from vla.backends.scripted import ScriptedConfig, ScriptedCorrector, ScriptedPlanner
+
+        cfg = ScriptedConfig(step_dt=1.0 / config.runtime.rate_hz, **config.scripted)
+        return ScriptedCorrector(cfg) if role == "corrector" else ScriptedPlanner(cfg)
+    raise NotImplementedError(f"policy backend {config.backend!r} is not available yet")
 
 
 class PolicyService(Service):
@@ -25,23 +40,59 @@ class PolicyService(Service):
     def __init__(self, session, cell: CellConfig):
         super().__init__(session, cell)
         self.config = cell.section(self.name, PolicyServiceConfig)
+        self.backend = make_backend(self.role, self.config)
+        self.runner = ChunkRunner(self.backend, self.config.runtime)
         self.mode: ModeAnnouncement | None = None
-        self.last_obs_seq = -1
-        self.subscribe(self.keys.robot_obs, Observation, handler=self._on_obs, capacity=2)
+        self._obs: Observation | None = None
+        self._answered_seq = -1
+        self.chunks_sent = 0
         self.subscribe(self.keys.supervisor_mode, ModeAnnouncement, handler=self._on_mode)
+        if self.backend.needs_truth:
+            self.subscribe(self.keys.sim_truth, GroundTruth, handler=self._on_truth, capacity=4)
 
     @property
     def in_control(self) -> bool:
         return self.mode is not None and self.mode.controller == self.role
 
     def _on_mode(self, _key: str, mode: ModeAnnouncement) -> None:
-        if self.mode is None or mode.epoch >= self.mode.epoch:
-            self.mode = mode
+        if self.mode is not None and mode.epoch <= self.mode.epoch:
+            return
+        self.mode = mode
+        if self.in_control:
+            self.runner.start(mode.task or "", mode.instruction, self._obs.t if self._obs else 0.0)
+        self._follow_observations(self.in_control)
+
+    def _follow_observations(self, wanted: bool) -> None:
+        """Subscribe to images only while in control, so the bridge renders only when someone needs them."""
+        if wanted and not self.subscribed(self.keys.robot_obs):
+            self.subscribe(self.keys.robot_obs, Observation, handler=self._on_obs, capacity=2)
+        elif not wanted and self.subscribed(self.keys.robot_obs):
+            self.unsubscribe(self.keys.robot_obs)
+            self._obs = None
 
     def _on_obs(self, _key: str, obs: Observation) -> None:
-        self.last_obs_seq = obs.seq
+        self._obs = obs
+
+    def _on_truth(self, _key: str, truth: GroundTruth) -> None:
+        self.backend.observe_truth(truth)
+
+    def tick(self, now: float) -> None:
+        obs = self._obs
+        if not self.in_control or obs is None or obs.seq == self._answered_seq or not self.runner.due(obs.t):
+            return
+        self._answered_seq = obs.seq
+        decision = self.runner.act(obs)
+        epoch = self.mode.epoch
+        if decision.steps is not None:
+            self.publish(self.keys.cmd_servo, ServoChunk(
+                source=self.role, epoch=epoch, obs_seq=obs.seq, dt=self.runner.step_dt,
+                steps=decision.steps.tolist()))
+            self.chunks_sent += 1
+        if decision.stop:
+            self.publish(self.keys.policy_stop(self.role), StopTokenEvent(
+                source=self.role, epoch=epoch, obs_seq=obs.seq, gripper_value=decision.stop_value, t=obs.t))
 
     def status_extra(self) -> dict[str, Any]:
         return {"role": self.role, "backend": self.config.backend, "in_control": self.in_control,
-                "last_obs_seq": self.last_obs_seq,
+                "chunks_sent": self.chunks_sent, "stopped": self.runner.stopped,
                 "mode": self.mode.mode.value if self.mode else None}

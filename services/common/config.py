@@ -90,3 +90,29 @@ def deploy_dir() -> Path:
 
 def default_config_path(profile: str = "sim") -> Path:
     return deploy_dir() / "config" / f"{profile}.yaml"
+
+
+def write_derived_config(base: str | Path, overrides: dict[str, Any], out: str | Path) -> Path:
+    """Write a cell config that is ``base`` with ``overrides`` merged in (nested mappings merge),
+    with the Zenoh file paths made absolute so the new file can live anywhere."""
+    base = Path(base)
+    raw = yaml.safe_load(base.read_text()) or {}
+    zen = raw.setdefault("zenoh", {})
+    defaults = ZenohConfig()
+    for field in ("service_file", "router_file", "tool_file"):
+        path = Path(zen.get(field, getattr(defaults, field)))
+        zen[field] = str(path if path.is_absolute() else (base.resolve().parent / path).resolve())
+    merged = _merge(raw, overrides)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(yaml.safe_dump(merged, sort_keys=False))
+    load_config(out)  # fail here, not in five services, if the result is invalid
+    return out
+
+
+def _merge(a: dict, b: dict) -> dict:
+    merged = dict(a)
+    for key, value in b.items():
+        merged[key] = _merge(merged[key], value) if isinstance(value, dict) and isinstance(merged.get(key), dict) \
+            else value
+    return merged

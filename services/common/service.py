@@ -94,6 +94,15 @@ class Service:
         channel = zenoh.handlers.RingChannel(capacity or self.runtime.channel_capacity)
         self._subs.append(_Subscription(key, schemas, handler, self.session.declare_subscriber(key, channel)))
 
+    def unsubscribe(self, key: str) -> None:
+        """Undeclare every subscription on ``key`` (publishers then see no match, e.g. skip rendering)."""
+        for sub in [s for s in self._subs if s.key == key]:
+            sub.subscriber.undeclare()
+            self._subs.remove(sub)
+
+    def subscribed(self, key: str) -> bool:
+        return any(s.key == key for s in self._subs)
+
     def serve(self, key: str, schema: type[Message], handler: QueryHandler, counted: bool = True) -> None:
         queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(32))
         self._queryables.append(_Queryable(key, schema, handler, queryable, counted))
@@ -181,11 +190,17 @@ class Service:
 
     def run(self, stop: threading.Event) -> None:
         self.announce()
-        while not stop.is_set():
-            handled = self.poll()
-            self._guarded("tick", self.tick, time.monotonic())
-            if not handled:
-                time.sleep(self.runtime.idle_sleep_s)
+        try:
+            while not stop.is_set():
+                handled = self.poll()
+                self._guarded("tick", self.tick, time.monotonic())
+                if not handled:
+                    time.sleep(self.runtime.idle_sleep_s)
+        finally:
+            self.shutdown()
+
+    def shutdown(self) -> None:
+        """Release what the loop's thread owns (e.g. GL contexts); runs in that thread as the loop ends."""
 
     def start_thread(self) -> tuple[threading.Thread, threading.Event]:
         """Run the loop in a thread (for in-process integration tests)."""

@@ -1,19 +1,67 @@
-"""The robot bridge's Zenoh edge: motion commands in (checked against the control authority), state and
-observations out. The motion executor, drop monitor and watchdog live here, next to the robot."""
+"""The robot bridge's Zenoh edge: motion commands in (checked against the control authority), state,
+observations, drop events and motion progress out. The motion executor, drop monitor and watchdog
+run in :class:`~services.robot_bridge.core.BridgeCore`, next to the robot.
+
+Pacing (DESIGN.md section 6): ``realtime`` keeps the robot clock on the wall clock; ``fast`` runs the
+simulation as fast as the machine allows but, while a policy holds authority, waits at each
+observation for that policy's answer, so evaluation runs faster than real time through the same
+processes.
+"""
 
 from __future__ import annotations
 
+import time
 from typing import Any, Literal
 
-from schemas.messages import (DropMonitorCommand, GripperCommand, ModeAnnouncement, PathCommand, ServoChunk,
-                              StopCommand)
+import cv2
+import numpy as np
+from pydantic import Field
+
+from schemas import codec
+from schemas.messages import (CameraImage, ControlReply, DropMonitorCommand, GripperCommand, GroundTruth,
+                              ModeAnnouncement, Observation, PathCommand, Perturbation, ServoChunk, SimReset,
+                              StopCommand, CommandRejected)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
+from services.robot_bridge.core import BridgeCore, CommandRefused, CoreConfig, StepOutput
+from services.robot_bridge.motion import MotionLimits
+
+POLICY_CONTROLLERS = ("planner", "corrector")
+
+
+class CameraConfig(Frozen):
+    # Camera names published in each observation, in order.
+    names: tuple[str, ...] = ("wrist", "side")
+    # Published image size (pixels).
+    width: int = 256
+    height: int = 256
+    # JPEG quality of published images (OpenCV, 0-100).
+    jpeg_quality: int = Field(90, ge=10, le=100)
 
 
 class BridgeConfig(Frozen):
     # Which robot: the MuJoCo cell or a UR5e over RTDE.
     backend: Literal["sim", "ur"] = "sim"
+    # realtime: robot clock follows the wall clock; fast: as fast as possible, waiting for policies.
+    pacing: Literal["realtime", "fast"] = "realtime"
+    # In fast pacing, longest wall time to wait for the controlling policy's answer to an observation (s).
+    fast_wait_s: float = 2.0
+    # A command stamped with an epoch newer than the last announcement seen waits this long for it (s).
+    future_epoch_hold_s: float = 0.2
+    # Most physics steps one loop turn may take to catch up with the wall clock (realtime pacing).
+    max_catchup_steps: int = 50
+    # Ground-truth publication rate (Hz; simulation only, on its own key).
+    truth_hz: float = 10.0
+    # The episode the cell starts in (a sim/reset message changes it).
+    task: Literal["cpu", "ram"] = "cpu"
+    split: Literal["paper8", "train", "test"] = "test"
+    seed: int = 0
+    core: CoreConfig = CoreConfig()
+    cameras: CameraConfig = CameraConfig()
+    # Motion executor limits (fields of MotionLimits).
+    limits: dict[str, float] = Field(default_factory=dict)
+    # Simulated cell settings (fields of SimConfig).
+    sim: dict[str, Any] = Field(default_factory=dict)
 
 
 class BridgeService(Service):
@@ -22,26 +70,211 @@ class BridgeService(Service):
     def __init__(self, session, cell: CellConfig):
         super().__init__(session, cell)
         self.config = cell.section(self.name, BridgeConfig)
-        self.mode: ModeAnnouncement | None = None
+        self.sim = None
+        if self.config.backend == "sim":
+            self.sim = _make_sim(self.config)
+            robot = self.sim
+        else:
+            raise NotImplementedError("the ur backend (ur_rtde + Robotiq socket) is not built yet")
+        self.core = BridgeCore(self.config.core, robot, MotionLimits(**self.config.limits))
         self.accepted = 0
+        self._obs_seq = 0
+        self._awaiting_obs: int | None = None
+        self._awaiting_since = 0.0
+        self._wall0 = time.monotonic()
+        self._sim0 = robot.time
+        self._next_truth_t = 0.0
+        self._truth_seq = 0
+        self._pending_knockout = False
+        self._held: list[tuple[float, str, Any, Any]] = []  # (wall deadline, key, command, apply)
         k = self.keys
-        self.subscribe(k.cmd_servo, ServoChunk, handler=self._on_command)
-        self.subscribe(k.cmd_path, PathCommand, handler=self._on_command)
-        self.subscribe(k.cmd_gripper, GripperCommand, handler=self._on_command)
-        self.subscribe(k.cmd_stop, StopCommand, handler=self._on_command)
-        self.subscribe(k.cmd_drop_monitor, DropMonitorCommand, handler=self._on_command)
+        # Mode first: each loop turn drains channels in this order, so a command is judged against
+        # the newest announcement that had arrived with it.
         self.subscribe(k.supervisor_mode, ModeAnnouncement, handler=self._on_mode)
+        self.subscribe(k.cmd_servo, ServoChunk, handler=self._command(self.core.servo))
+        self.subscribe(k.cmd_path, PathCommand, handler=self._command(self.core.path))
+        self.subscribe(k.cmd_gripper, GripperCommand, handler=self._command(self.core.gripper))
+        self.subscribe(k.cmd_stop, StopCommand, handler=self._command(self.core.stop))
+        self.subscribe(k.cmd_drop_monitor, DropMonitorCommand, handler=self._command(self.core.drop_monitor))
+        if self.sim is not None:
+            self.subscribe(k.sim_perturb, Perturbation, handler=self._on_perturb)
+            self.serve(k.sim_reset, SimReset, self._on_reset)
+        self._obs_pub = session.declare_publisher(k.robot_obs)
 
-    def _on_mode(self, _key: str, mode: ModeAnnouncement) -> None:
-        if self.mode is None or mode.epoch >= self.mode.epoch:
-            self.mode = mode
+    # --- commands ----------------------------------------------------------------------------------
 
-    def _on_command(self, key: str, command) -> None:
-        if self.mode is None or self.mode.controller != command.source or self.mode.epoch != command.epoch:
-            self.reject(key, "no_authority", f"{command.source} at epoch {command.epoch} may not command motion")
+    def _command(self, apply):
+        def handle(key: str, command) -> None:
+            if command.epoch > self.core.authority.epoch:
+                # Sent under a mode announcement that has not reached us yet (another link): hold it.
+                self._held.append((time.monotonic() + self.config.future_epoch_hold_s, key, command, apply))
+                return
+            self._apply(key, command, apply)
+        return handle
+
+    def _apply(self, key: str, command, apply) -> None:
+        try:
+            apply(command)
+        except CommandRefused as exc:
+            self.reject(key, exc.kind, exc.reason)
+            self.publish(self.keys.event_rejected, CommandRejected(
+                t=self.core.robot.time, seq=self.counters.rejected, key=key,
+                source=command.source, reason=exc.reason[:300]))
             return
         self.accepted += 1
+        if isinstance(command, ServoChunk) and self._awaiting_obs is not None \
+                and command.obs_seq >= self._awaiting_obs:
+            self._awaiting_obs = None
+
+    def _release_held(self, now: float) -> None:
+        held, self._held = self._held, []
+        for deadline, key, command, apply in held:
+            if command.epoch <= self.core.authority.epoch or now > deadline:
+                self._apply(key, command, apply)  # judged now: accepted, or refused as stale/future
+            else:
+                self._held.append((deadline, key, command, apply))
+
+    def _on_mode(self, _key: str, mode: ModeAnnouncement) -> None:
+        self.core.update_mode(mode)
+        if self.core.authority.controller not in POLICY_CONTROLLERS:
+            self._awaiting_obs = None
+
+    def _on_perturb(self, _key: str, p: Perturbation) -> None:
+        if p.kind == "grasp_failure":
+            self.sim.induce_grasp_failure()
+        elif p.at == "now":
+            self.sim.knock_out()
+        else:
+            self._pending_knockout = True  # at the next arming of the drop monitor (placement)
+
+    def _on_reset(self, request: SimReset) -> ControlReply:
+        if self.core.moving:
+            return ControlReply(ok=False, message="the arm is moving: stop it before a reset")
+        _reset_sim(self.sim, request.task, request.split, request.seed)
+        self.core.reset_robot()
+        self._realign_clock()
+        return ControlReply(ok=True, message=f"reset to {request.task} {request.split} seed {request.seed}")
+
+    # --- loop --------------------------------------------------------------------------------------
+
+    def _realign_clock(self) -> None:
+        self._wall0, self._sim0 = time.monotonic(), self.core.robot.time
+
+    def tick(self, now: float) -> None:
+        if self._held:
+            self._release_held(now)
+        if self.config.pacing == "realtime":
+            behind = (now - self._wall0) - (self.core.robot.time - self._sim0)
+            steps = min(int(behind / self.config.core.dt), self.config.max_catchup_steps)
+            if behind > self.config.max_catchup_steps * self.config.core.dt * 4:
+                self._realign_clock()  # fell far behind (e.g. a slow render): do not sprint to catch up
+        else:
+            steps = 0 if self._waiting_for_policy(now) else self.config.max_catchup_steps
+        for _ in range(max(steps, 0)):
+            self._publish_outputs(self.core.step())
+            if self.config.pacing == "fast" and self._policy_tick_due():
+                self._publish_obs(force=True)  # the policy's turn: ask it with a fresh observation
+                break
+
+    def _policy_tick_due(self) -> bool:
+        """Fast pacing: a policy holds authority and its last chunk has run out."""
+        return self.core.authority.controller in POLICY_CONTROLLERS and not self.core.moving
+
+    def _waiting_for_policy(self, now: float) -> bool:
+        if self._awaiting_obs is None:
+            return False
+        if now - self._awaiting_since > self.config.fast_wait_s:
+            self._awaiting_obs = None  # the policy is late or dead: step on (the arm holds)
+            self.counters.last_error = "fast pacing: no policy answer in time"
+            return False
+        return True
+
+    def _publish_outputs(self, out: StepOutput) -> None:
+        k = self.keys
+        if out.state is not None:
+            self.publish(k.robot_state, out.state)
+        for progress in out.progress:
+            self.publish(k.motion_progress, progress)
+        if out.drop is not None:
+            self.publish(k.event_drop, out.drop)
+        if out.watchdog_stop:
+            self.counters.last_error = "watchdog: no fresh servo command, controlled stop"
+        if out.obs_due:
+            self._publish_obs()
+        if self.sim is not None:
+            self._sim_extras()
+
+    def _publish_obs(self, force: bool = False) -> None:
+        if not self._obs_pub.matching_status.matching:
+            return  # nobody listens: skip the rendering
+        self._obs_seq += 1
+        cams = self.config.cameras
+        images = [_jpeg(name, self.sim.render(name, cams.width, cams.height), cams.jpeg_quality)
+                  for name in cams.names]
+        obs = Observation(t=self.core.robot.time, seq=self._obs_seq, state=self.core.state(), images=images)
+        self._obs_pub.put(codec.encode(obs))
+        if force:
+            self._awaiting_obs, self._awaiting_since = self._obs_seq, time.monotonic()
+
+    def _sim_extras(self) -> None:
+        sim = self.sim
+        if self._pending_knockout and self.core.monitor.armed:
+            self._pending_knockout = False
+            sim.knock_out()
+        if sim.time + 1e-9 < self._next_truth_t:
+            return
+        self._next_truth_t = sim.time + 1.0 / self.config.truth_hz
+        self._truth_seq += 1
+        self.publish(self.keys.sim_truth, truth_message(sim, self._truth_seq))
 
     def status_extra(self) -> dict[str, Any]:
-        return {"backend": self.config.backend, "accepted": self.accepted,
-                "mode": self.mode.mode.value if self.mode else None}
+        c = self.core
+        return {"backend": self.config.backend, "pacing": self.config.pacing, "accepted": self.accepted,
+                "robot_time": round(c.robot.time, 4), "motion": c.executor.state.value,
+                "mode": c.authority.mode, "epoch": c.authority.epoch, "controller": c.authority.controller,
+                "drop_monitor_armed": c.monitor.armed, "obs_seq": self._obs_seq}
+
+    def shutdown(self) -> None:
+        if self.sim is not None:
+            self.sim.close()  # the renderers' GL contexts belong to the loop's thread
+
+    def close(self) -> None:
+        self._obs_pub.undeclare()
+        super().close()
+
+
+def truth_message(sim, seq: int) -> GroundTruth:
+    """The privileged ground truth of the simulated cell, for the scripted operator and evaluation."""
+    truth = sim.truth()
+    tolerance = sim.task.tolerance
+    return GroundTruth(
+        t=sim.time, seq=seq, task=sim.task.name,
+        flags={k: bool(v) for k, v in truth.items() if isinstance(v, (bool, np.bool_))},
+        component_pose=np.asarray(truth["component_pose"]).tolist(),
+        pregrasp_pose=np.asarray(sim.pregrasp_pose()).tolist(),
+        pregrasp_tolerance_m=tolerance.position_mm / 1000.0,
+        pregrasp_tolerance_rad=float(np.deg2rad(tolerance.yaw_deg)),
+        grasp_pose=np.asarray(sim.grasp_pose()).tolist())
+
+
+def _jpeg(camera: str, rgb: np.ndarray, quality: int) -> CameraImage:
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise RuntimeError("JPEG encoding failed")
+    return CameraImage(camera=camera, width=rgb.shape[1], height=rgb.shape[0], jpeg=buf.tobytes())
+
+
+def _make_sim(config: BridgeConfig):
+    from services.robot_bridge.sim.cell import SimCell
+    from services.robot_bridge.sim.config import SimConfig
+
+    sim = SimCell(SimConfig(**config.sim))
+    _reset_sim(sim, config.task, config.split, config.seed)
+    return sim
+
+
+def _reset_sim(sim, task: str, split: str, seed: int) -> None:
+    from services.robot_bridge.sim import placements
+
+    placement = placements.paper8()[seed % 8] if split == "paper8" else placements.sample(split, seed)
+    sim.reset(task, placement)

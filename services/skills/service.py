@@ -1,13 +1,31 @@
-"""The skill engine's Zenoh edge: ``skills/invoke`` (queryable) in, paths to the bridge out, progress
-on ``skills/status``."""
+"""The skill engine's Zenoh edge: ``skills/invoke`` (queryable) in; paths, drop-monitor arming and
+stops to the bridge; progress on ``skills/status``. The logic is :class:`SkillExecution`."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-from schemas.messages import DropEvent, ModeAnnouncement, MotionProgress, SkillInvoke, SkillInvokeReply
-from services.common.config import CellConfig
+import numpy as np
+
+from schemas.messages import (DropEvent, DropMonitorCommand, ModeAnnouncement, MotionProgress, PathCommand,
+                              RobotState, SkillInvoke, SkillInvokeReply, SkillSelection, SkillSelectRequest,
+                              SkillStatus, StopCommand)
+from services.common.config import CellConfig, Frozen
 from services.common.service import Service
+from services.skills.execution import (ExecutionConfig, PublishStatus, SendPath, SetDropMonitor, SkillExecution,
+                                       StopArm)
+from services.skills.library import SkillError, load_library
+from services.skills.selection import SkillSelector
+
+LIBRARY_DIR = Path(__file__).resolve().parent / "library"
+
+
+class SkillsConfig(Frozen):
+    # Folder of skill files (JSON); relative paths are relative to the cell config file.
+    library: str = str(LIBRARY_DIR)
+    # A state older than this (s, robot clock) cannot give the TCP pose a skill starts from.
+    max_state_age_s: float = 0.2
 
 
 class SkillsService(Service):
@@ -15,27 +33,96 @@ class SkillsService(Service):
 
     def __init__(self, session, cell: CellConfig):
         super().__init__(session, cell)
-        self.library: dict[str, Any] = {}
+        self.config = cell.section(self.name, SkillsConfig)
+        self.library = load_library(cell.resolve(self.config.library))
+        self.selector = SkillSelector.from_library(self.library)
         self.mode: ModeAnnouncement | None = None
+        self.state: RobotState | None = None
+        self.execution: SkillExecution | None = None
+        self._run: SkillInvoke | None = None
+        self._status_seq = 0
         self.serve(self.keys.skills_invoke, SkillInvoke, self._on_invoke)
+        self.serve(self.keys.skills_select, SkillSelectRequest, self._on_select)
         self.subscribe(self.keys.motion_progress, MotionProgress, handler=self._on_progress)
         self.subscribe(self.keys.event_drop, DropEvent, handler=self._on_drop)
+        self.subscribe(self.keys.robot_state, RobotState, handler=self._on_state, capacity=4)
         self.subscribe(self.keys.supervisor_mode, ModeAnnouncement, handler=self._on_mode)
 
+    def _on_select(self, request: SkillSelectRequest) -> SkillSelection:
+        choice = self.selector.select(request.instruction)
+        return SkillSelection(skill=choice.skill, task=choice.task, refused=choice.refused,
+                              reason=choice.reason[:300], scores={k: float(v) for k, v in choice.scores.items()})
+
+    # --- invoke ------------------------------------------------------------------------------------
+
     def _on_invoke(self, request: SkillInvoke) -> SkillInvokeReply:
+        refusal = self._refusal(request)
+        if refusal:
+            self.reject(self.keys.skills_invoke, "refused", refusal)
+            return SkillInvokeReply(accepted=False, reason=refusal)
+        skill = self.library[request.skill]
+        tcp = np.asarray(self.state.tcp_pose) if request.run == "full" else None
+        try:
+            self.execution = SkillExecution(skill, request.run, tcp, ExecutionConfig(),
+                                            path_id_prefix=f"{request.episode_id}-{request.run}-e{request.epoch}")
+        except SkillError as exc:
+            return SkillInvokeReply(accepted=False, reason=str(exc))
+        self._run = request
+        self._perform(self.execution.start())
+        return SkillInvokeReply(accepted=True, reason=f"{skill.name} {request.run}: {skill.waypoint_count} waypoints")
+
+    def _refusal(self, request: SkillInvoke) -> str:
         if request.skill not in self.library:
-            self.reject(self.keys.skills_invoke, "unknown_skill", f"no skill named {request.skill!r}")
-            return SkillInvokeReply(accepted=False, reason=f"unknown skill {request.skill!r}")
-        return SkillInvokeReply(accepted=False, reason="skill execution is not available yet")
+            return f"unknown skill {request.skill!r}; library has {sorted(self.library)}"
+        if self.mode is None or self.mode.epoch != request.epoch or self.mode.controller != self.name:
+            return f"no authority: skills do not control the arm at epoch {request.epoch}"
+        if request.run == "full" and self.state is None:
+            return "no robot state yet: cannot resolve the relative waypoints"
+        return ""
+
+    # --- bridge events -----------------------------------------------------------------------------
 
     def _on_progress(self, _key: str, progress: MotionProgress) -> None:
-        pass
+        if self.execution is not None and self.execution.active:
+            self._perform(self.execution.on_progress(progress))
 
     def _on_drop(self, _key: str, event: DropEvent) -> None:
-        pass
+        if self.execution is not None and self.execution.active:
+            self._perform(self.execution.on_drop(event))
+
+    def _on_state(self, _key: str, state: RobotState) -> None:
+        self.state = state
+        if self.execution is not None and self.execution.active:
+            self._perform(self.execution.on_state(state))
 
     def _on_mode(self, _key: str, mode: ModeAnnouncement) -> None:
+        if self.mode is not None and mode.epoch <= self.mode.epoch:
+            return
         self.mode = mode
+        if self.execution is not None and self.execution.active and mode.controller != self.name:
+            self._perform(self.execution.cancel(f"mode changed to {mode.mode.value}"))
+
+    # --- actions -----------------------------------------------------------------------------------
+
+    def _perform(self, actions) -> None:
+        epoch = self._run.epoch
+        for action in actions:
+            if isinstance(action, SendPath):
+                self.publish(self.keys.cmd_path, PathCommand(
+                    source=self.name, epoch=epoch, path_id=action.path_id, waypoints=list(action.waypoints)))
+            elif isinstance(action, SetDropMonitor):
+                self.publish(self.keys.cmd_drop_monitor, DropMonitorCommand(
+                    source=self.name, epoch=epoch, armed=action.armed))
+            elif isinstance(action, StopArm):
+                self.publish(self.keys.cmd_stop, StopCommand(source=self.name, epoch=epoch, reason=action.reason[:200]))
+            elif isinstance(action, PublishStatus):
+                self._status_seq += 1
+                t = self.state.t if self.state is not None else 0.0
+                self.publish(self.keys.skills_status, SkillStatus(
+                    t=t, seq=self._status_seq, skill=self._run.skill, episode_id=self._run.episode_id,
+                    run=self._run.run, state=action.state, waypoint_index=action.waypoint_index,
+                    total=action.total, reason=action.reason[:300]))
 
     def status_extra(self) -> dict[str, Any]:
-        return {"skills": sorted(self.library)}
+        return {"skills": sorted(self.library),
+                "running": None if self.execution is None or not self.execution.active else self._run.skill}

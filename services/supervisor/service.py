@@ -1,23 +1,58 @@
-"""The supervisor's Zenoh edge: control requests in, mode + epoch out, watching every service's
-liveliness."""
+"""The supervisor's Zenoh edge: control requests in, mode + epoch out, the SELF-VLA state machine in
+the middle (:mod:`services.supervisor.state_machine`), episode reports on ``supervisor/status``.
+
+Blocking requests to other services (skill selection, skill invocation, a simulation reset) run in
+this service's own loop, never in a Zenoh callback.
+"""
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import zenoh
 
+from schemas import codec
+from schemas.errors import DecodeError
 from schemas.keys import SERVICES
-from schemas.messages import (ControlReply, ControlRequest, DropEvent, Mode, ModeAnnouncement, SkillStatus,
-                              StopCommand, StopTokenEvent)
+from schemas.messages import (ControlReply, ControlRequest, EpisodeReport, GroundTruth, Message, Mode,
+                              ModeAnnouncement, Perturbation, RobotState, SimReset, SkillInvoke,
+                              SkillInvokeReply, SkillSelection, SkillSelectRequest, SkillStatus, StopCommand,
+                              StopTokenEvent)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
+from services.supervisor.report import TruthLog, build_report
+from services.supervisor.state_machine import (Announce, FinishEpisode, InvokeSkill, LoopConfig, StopArm,
+                                               SupervisorStateMachine, Transition)
 
 
 class SupervisorConfig(Frozen):
     # Period of the mode re-announcement, so late joiners learn the authority (s).
     mode_period_s: float = 0.5
+    # Timeout of requests to other services (skill selection and invocation, sim reset) (s).
+    request_timeout_s: float = 3.0
+    # Episode time limit on the bridge clock (s).
+    episode_time_limit_s: float = 240.0
+    # Corrections allowed per episode.
+    max_corrector_attempts: int = 2
+    # Backend names written into reports (what the planner and corrector services run).
+    planner_backend: str = "scripted"
+    corrector_backend: str = "scripted"
+    # Placement split of simulated episodes started by `run` (the held-out test split by default).
+    sim_split: str = "test"
+
+
+class _Chooser:
+    """Skill selection, asked of the skill engine over the bus (services never import each other)."""
+
+    def __init__(self, service: "SupervisorService"):
+        self.service = service
+
+    def select(self, instruction: str) -> SkillSelection:
+        reply = self.service.request(self.service.keys.skills_select, SkillSelectRequest(instruction=instruction),
+                                     SkillSelection)
+        if reply is None:
+            return SkillSelection(skill=None, task=None, refused=True, reason="skill engine did not answer")
+        return reply
 
 
 class SupervisorService(Service):
@@ -26,79 +61,190 @@ class SupervisorService(Service):
     def __init__(self, session, cell: CellConfig):
         super().__init__(session, cell)
         self.config = cell.section(self.name, SupervisorConfig)
-        self.mode = Mode.IDLE
-        self.epoch = 0
-        self.controller: str | None = None
-        self._last_announce = 0.0
-        self.alive: set[str] = set()
+        self.machine = SupervisorStateMachine(_Chooser(self), LoopConfig(
+            episode_time_limit_s=self.config.episode_time_limit_s,
+            max_corrector_attempts=self.config.max_corrector_attempts))
+        self.truth_log = TruthLog()
+        self.truth: GroundTruth | None = None
+        self.state: RobotState | None = None
+        self.last_report: EpisodeReport | None = None
+        self._instruction = ""
+        self._task: str | None = None
+        self._last_announce = -1e9
+        self._wall = 0.0  # monotonic time of the current loop turn
         self._alive_sub = session.liveliness().declare_subscriber(
             self.keys.alive(), zenoh.handlers.RingChannel(64), history=True)
         self.serve(self.keys.supervisor_ctl, ControlRequest, self._on_ctl)
-        for key in (self.keys.planner_stop, self.keys.corrector_stop):
-            self.subscribe(key, StopTokenEvent, handler=self._on_stop_token)
+        self.subscribe(self.keys.planner_stop, StopTokenEvent, handler=self._on_planner_stop)
+        self.subscribe(self.keys.corrector_stop, StopTokenEvent, handler=self._on_corrector_stop)
         self.subscribe(self.keys.skills_status, SkillStatus, handler=self._on_skill_status)
-        self.subscribe(self.keys.event_drop, DropEvent, handler=self._on_drop)
+        self.subscribe(self.keys.robot_state, RobotState, handler=self._on_state, capacity=4)
+        self.subscribe(self.keys.sim_truth, GroundTruth, handler=self._on_truth, capacity=8)
 
-    def _set_mode(self, mode: Mode, controller: str | None) -> None:
-        self.mode, self.controller, self.epoch = mode, controller, self.epoch + 1
-        self._announce()
+    @property
+    def now(self) -> float:
+        """The bridge clock, as last seen."""
+        return self.state.t if self.state is not None else 0.0
 
-    def _announce(self) -> None:
-        self._last_announce = time.monotonic()
-        self.publish(self.keys.supervisor_mode, ModeAnnouncement(
-            mode=self.mode, epoch=self.epoch, controller=self.controller, t=0.0))
+    # --- requests to other services ------------------------------------------------------------
 
-    def _stop_arm(self, controlled: bool, reason: str) -> None:
-        self.publish(self.keys.cmd_stop, StopCommand(source=self.name, epoch=self.epoch,
-                                                     controlled=controlled, reason=reason))
+    def request(self, key: str, message: Message, reply_type):
+        for reply in self.session.get(key, payload=codec.encode(message), timeout=self.config.request_timeout_s):
+            if reply.ok is None:
+                self.counters.last_error = f"{key}: {reply.err.payload.to_string()}"
+                return None
+            try:
+                return codec.decode(reply.ok.payload.to_bytes(), reply_type)
+            except DecodeError as exc:
+                self.reject(key, exc.kind, exc.reason)
+                return None
+        self.counters.last_error = f"{key}: no answer"
+        return None
+
+    # --- control -------------------------------------------------------------------------------
 
     def _on_ctl(self, request: ControlRequest) -> ControlReply:
-        if request.command == "estop":
-            self._set_mode(Mode.ESTOP, None)
-            self._stop_arm(False, "estop")
-            return self._reply(True, "estop: motion refused until reset")
-        if request.command == "reset":
-            self._set_mode(Mode.IDLE, None)
-            return self._reply(True, "reset: idle")
-        if request.command == "abort":
-            if self.mode is Mode.ESTOP:
-                return self._reply(False, "in estop: reset first")
-            self._stop_arm(True, "abort")
-            self._set_mode(Mode.IDLE, None)
-            return self._reply(True, "aborted")
+        self._track_liveliness()  # judge a run against the freshest liveliness
+        m, t = self.machine, self.now
         if request.command == "run":
-            return self._reply(False, "episodes are not available yet: the SELF-VLA loop is not built")
-        return self._reply(True, f"mode {self.mode.value}")
+            return self._run(request)
+        if request.command == "status":
+            return self._reply(True, f"mode {m.mode.value}")
+        transition = {"abort": lambda: m.abort(t), "estop": lambda: m.estop(t), "reset": lambda: m.reset(t)}[
+            request.command]()
+        self._perform(transition)
+        return self._reply(transition.ok, transition.message)
+
+    def _run(self, request: ControlRequest) -> ControlReply:
+        if request.task is None:
+            return self._reply(False, "run needs a task (cpu or ram)")
+        if self.machine.mode not in (Mode.IDLE, Mode.DONE, Mode.FAILED):
+            return self._reply(False, f"cannot run in mode {self.machine.mode.value}")
+        if self.cell.profile == "sim" and not self._reset_sim(request):
+            return self._reply(False, f"simulation reset failed: {self.counters.last_error}")
+        instruction = str(request.options.get("instruction") or self.machine.config.instruction_for(request.task))
+        self.truth_log, self._instruction, self._task = TruthLog(), instruction, request.task
+        transition = self.machine.run(self.now, request.task, request.mode, request.seed, instruction)
+        self._perform(transition)
+        return self._reply(transition.ok, transition.message)
+
+    def _reset_sim(self, request: ControlRequest) -> bool:
+        split = str(request.options.get("split", self.config.sim_split))
+        reply = self.request(self.keys.sim_reset, SimReset(task=request.task, split=split, seed=request.seed or 0),
+                             ControlReply)
+        if reply is None or not reply.ok:
+            self.counters.last_error = reply.message if reply is not None else self.counters.last_error
+            return False
+        self.truth = None
+        for kind in ("knock_out", "grasp_failure"):
+            if request.options.get(kind):
+                self.publish(self.keys.sim_perturb, Perturbation(kind=kind, at=request.options[kind]
+                                                                 if kind == "knock_out" else "now"))
+        return True
 
     def _reply(self, ok: bool, message: str) -> ControlReply:
-        return ControlReply(ok=ok, message=message, mode=self.mode, epoch=self.epoch)
+        episode = self.machine.episode
+        return ControlReply(ok=ok, message=message[:2000], mode=self.machine.mode, epoch=self.machine.epoch,
+                            episode_id=episode.episode_id if episode else "", report=self.last_report)
 
-    def _on_stop_token(self, _key: str, event: StopTokenEvent) -> None:
-        pass
+    # --- events --------------------------------------------------------------------------------
+
+    def _on_planner_stop(self, _key: str, event: StopTokenEvent) -> None:
+        transition = self.machine.planner_stop(self.now, event.epoch)
+        if transition.ok and self.truth is not None and self.state is not None:
+            self.truth_log.planner_stopped(self.state.tcp_pose, self.truth.pregrasp_pose,
+                                           self.truth.pregrasp_tolerance_m)
+        self._perform(transition)
+
+    def _on_corrector_stop(self, _key: str, event: StopTokenEvent) -> None:
+        self._perform(self.machine.corrector_stop(self.now, event.epoch))
 
     def _on_skill_status(self, _key: str, status: SkillStatus) -> None:
-        pass
+        if self.machine.episode is None or status.episode_id != self.machine.episode.episode_id:
+            return
+        if status.state == "done":
+            self._perform(self.machine.skill_done(self.now, status.run))
+        elif status.state == "failed":
+            self._perform(self.machine.skill_failed(self.now, status.run, _failure_kind(status.reason),
+                                                    status.waypoint_index))
 
-    def _on_drop(self, _key: str, event: DropEvent) -> None:
-        pass
+    def _on_state(self, _key: str, state: RobotState) -> None:
+        self.state = state
+
+    def _on_truth(self, _key: str, truth: GroundTruth) -> None:
+        self.truth = truth
+        if self.machine.mode in (Mode.PLANNER, Mode.SKILL, Mode.CORRECTOR, Mode.E2E):
+            tcp = self.state.tcp_pose if self.state is not None else None
+            self.truth_log.observe(truth.flags, tcp, truth.pregrasp_pose, truth.pregrasp_tolerance_m)
+            if self.machine.mode is Mode.E2E and truth.flags.get("component_placed"):
+                self._perform(self.machine.component_placed(self.now))
+
+    # --- actions -------------------------------------------------------------------------------
+
+    def _perform(self, transition: Transition) -> None:
+        for action in transition.actions:
+            if isinstance(action, Announce):
+                self._announce()
+            elif isinstance(action, StopArm):
+                self.publish(self.keys.cmd_stop, StopCommand(source=self.name, epoch=self.machine.epoch,
+                                                             controlled=action.controlled, reason=action.reason[:200]))
+            elif isinstance(action, InvokeSkill):
+                self._invoke(action)
+            elif isinstance(action, FinishEpisode):
+                self._finish()
+
+    def _invoke(self, action: InvokeSkill) -> None:
+        reply = self.request(self.keys.skills_invoke, SkillInvoke(
+            skill=action.skill, run=action.run, episode_id=action.episode_id, epoch=action.epoch), SkillInvokeReply)
+        if reply is None or not reply.accepted:
+            why = reply.reason if reply is not None else "skill engine did not answer"
+            self._perform(self.machine.skill_failed(self.now, action.run, f"invoke refused: {why}"))
+
+    def _finish(self) -> None:
+        report = build_report(self.machine.episode, self.truth_log, self.config.planner_backend,
+                              self.config.corrector_backend, now=self.now)
+        self.last_report = report
+        self.publish(self.keys.supervisor_status, report)
+
+    def _announce(self) -> None:
+        m = self.machine
+        self._last_announce = self._wall
+        self.publish(self.keys.supervisor_mode, ModeAnnouncement(
+            mode=m.mode, epoch=m.epoch, controller=m.controller,
+            episode_id=m.episode.episode_id if m.episode else "", task=self._task,
+            instruction=self._instruction, t=self.now))
+
+    # --- loop ----------------------------------------------------------------------------------
 
     def _track_liveliness(self) -> None:
         while (sample := self._alive_sub.try_recv()) is not None:
             service = self.keys.service_of_alive_key(str(sample.key_expr))
             if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(service)
+                self.machine.service_alive(service)
             else:
-                self.alive.discard(service)
+                self._perform(self.machine.service_missing(self.now, service))
 
     def tick(self, now: float) -> None:
+        self._wall = now
         self._track_liveliness()
+        self._perform(self.machine.tick(self.now))
         if now - self._last_announce >= self.config.mode_period_s:
             self._announce()
 
     def status_extra(self) -> dict[str, Any]:
-        return {"mode": self.mode.value, "epoch": self.epoch, "controller": self.controller,
-                "missing_services": sorted(set(SERVICES) - self.alive - {self.name})}
+        m = self.machine
+        return {"mode": m.mode.value, "epoch": m.epoch, "controller": m.controller,
+                "episode": m.episode.episode_id if m.episode else None,
+                "missing_services": sorted(set(SERVICES) - m.alive - {self.name}),
+                "last_report": self.last_report.episode_id if self.last_report else None}
 
     def close(self) -> None:
         self._alive_sub.undeclare()
         super().close()
+
+
+def _failure_kind(reason: str) -> str:
+    """The skill engine reports e.g. ``grasp_failed`` or ``motion_stopped: ...``: the correctable kinds go
+    to the machine as they are, anything else with its full reason."""
+    kind = reason.split(":", 1)[0].strip()
+    return kind if kind in ("grasp_failed", "dropped") else (reason or "other")

@@ -1,6 +1,7 @@
 """Fixtures for in-process integration tests: every service on one in-process Zenoh session."""
 
 import time
+from contextlib import contextmanager
 
 import pytest
 import zenoh
@@ -39,7 +40,21 @@ def run_services(session, cell):
         svc.close()
 
 
-def wait_until(predicate, timeout=5.0, period=0.01):
+@contextmanager
+def start_all(session, cell, classes):
+    """Run service classes built for ``cell`` in threads; stop and close them afterwards."""
+    services = [cls(session, cell) for cls in classes]
+    running = [(svc, *svc.start_thread()) for svc in services]
+    try:
+        yield services
+    finally:
+        for svc, thread, stop in running:
+            stop.set()
+            thread.join(timeout=10)
+            svc.close()
+
+
+def wait_until(predicate, timeout=30.0, period=0.01):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():

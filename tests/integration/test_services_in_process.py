@@ -49,7 +49,7 @@ def test_bridge_rejects_garbage_and_nan_and_stays_alive(session, cell, run_servi
 
 def test_motion_without_authority_is_refused(session, cell, run_services):
     bridge, supervisor = run_services(BridgeService, SupervisorService)
-    assert wait_until(lambda: bridge.mode is not None)
+    assert wait_until(lambda: bridge.core.authority.epoch >= 0)
     session.put(cell.keys.cmd_servo, codec.encode(servo_chunk(4)))  # planner has no authority in idle
     assert wait_until(lambda: bridge.counters.rejected_by_reason.get("no_authority") == 1)
     assert bridge.accepted == 0

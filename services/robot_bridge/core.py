@@ -1,0 +1,286 @@
+"""The bridge's pure logic: control authority, limits, the motion executor, drop monitor and watchdog
+around one robot backend. No Zenoh here: the service edge decodes commands, hands them in, and
+publishes what :meth:`BridgeCore.step` returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol
+
+import numpy as np
+
+from geometry import pose as P
+from schemas.messages import (DropEvent, DropMonitorCommand, GripperCommand, ModeAnnouncement, MotionProgress,
+                              PathCommand, RobotState, ServoChunk, StopCommand, STOP_TOKEN)
+from services.common.config import Frozen
+from services.robot_bridge.authority import ControlAuthority
+from services.robot_bridge.drop_monitor import DropMonitor, DropMonitorConfig
+from services.robot_bridge.motion import MotionExecutor, MotionLimits, MotionState, PathWaypoint
+from services.robot_bridge.motion.errors import MotionError
+from services.robot_bridge.watchdog import CommandWatchdog, WatchdogConfig
+
+
+class RobotBackend(Protocol):
+    """What the bridge needs of a robot: the MuJoCo cell or a UR5e over RTDE."""
+
+    @property
+    def time(self) -> float: ...
+    def tcp_pose(self) -> np.ndarray: ...  # (6,)
+    def joint_positions(self) -> np.ndarray: ...  # (6,)
+    def joint_velocities(self) -> np.ndarray: ...  # (6,)
+    def set_tcp_target(self, pose: np.ndarray, velocity: np.ndarray | None = None) -> bool: ...
+    def set_gripper(self, command: float) -> None: ...
+    def gripper_command(self) -> float: ...
+    def gripper_width(self) -> float: ...
+    def object_detected(self) -> bool: ...
+    def step(self, n: int = 1) -> None: ...
+
+
+class Workspace(Frozen):
+    # Axis-aligned box of allowed TCP positions in the robot base frame (m).
+    min_xyz: tuple[float, float, float] = (-0.80, -0.80, 0.005)
+    max_xyz: tuple[float, float, float] = (0.80, 0.80, 0.80)
+
+    def contains(self, xyz) -> bool:
+        return all(lo <= v <= hi for v, lo, hi in zip(xyz, self.min_xyz, self.max_xyz))
+
+
+class CoreConfig(Frozen):
+    # Physics/control period of the executor (s); equals the sim timestep.
+    dt: float = 0.002
+    # Robot state publication rate (Hz).
+    state_hz: float = 100.0
+    # Observation (images) publication rate (Hz).
+    obs_hz: float = 30.0
+    # Drop monitor rate (Hz), the paper's 50 Hz.
+    drop_monitor_hz: float = 50.0
+    # Servo watchdog: without a fresh servo command for this long while moving, a controlled stop (s).
+    watchdog_s: float = 0.3
+    # Gripper counts as settled when its width changed less than this over the settle window (m).
+    gripper_settle_tolerance_m: float = 0.0002
+    # Settle window, and the minimum time after a gripper command before it may count as settled (s).
+    gripper_settle_window_s: float = 0.1
+    gripper_min_settle_s: float = 0.25
+    # Allowed TCP workspace.
+    workspace: Workspace = Workspace()
+    # Drop: the width falls this far below the width held at arming, or to the empty width (m).
+    drop_width_threshold_m: float = 0.003
+    drop_empty_width_m: float = 0.001
+
+
+@dataclass
+class StepOutput:
+    state: RobotState | None = None
+    obs_due: bool = False
+    drop: DropEvent | None = None
+    progress: list[MotionProgress] = field(default_factory=list)
+    watchdog_stop: bool = False
+
+
+@dataclass
+class _GripperSettle:
+    commanded_at: float
+    history: list[tuple[float, float]] = field(default_factory=list)
+
+
+class CommandRefused(Exception):
+    """A command the bridge will not execute; ``kind`` labels the counter."""
+
+    def __init__(self, kind: str, reason: str):
+        super().__init__(f"{kind}: {reason}")
+        self.kind, self.reason = kind, reason
+
+
+class BridgeCore:
+    def __init__(self, config: CoreConfig, robot: RobotBackend, limits: MotionLimits):
+        self.config = config
+        self.robot = robot
+        self.limits = limits
+        self.authority = ControlAuthority()
+        self.executor = MotionExecutor(limits, config.dt)
+        self.monitor = DropMonitor(DropMonitorConfig(
+            period=1.0 / config.drop_monitor_hz, width_threshold=config.drop_width_threshold_m,
+            empty_width=config.drop_empty_width_m))
+        self.watchdog = CommandWatchdog(WatchdogConfig(config.watchdog_s))
+        self._state_seq = self._drop_seq = self._progress_seq = 0
+        self._step_count = 0
+        self._state_every = max(1, round(1.0 / (config.state_hz * config.dt)))
+        self._monitor_every = max(1, round(1.0 / (config.drop_monitor_hz * config.dt)))
+        self._obs_period = 1.0 / config.obs_hz
+        self._next_obs_t = 0.0
+        self._path_id: str | None = None
+        self._path_total = 0
+        self._last_reported_index = -1
+        self._settle: _GripperSettle | None = None
+
+    # --- commands ------------------------------------------------------------------------------
+
+    def update_mode(self, mode: ModeAnnouncement) -> None:
+        was_estop = self.authority.estop_latched
+        if not self.authority.update_mode(mode.mode.value, mode.epoch, mode.controller):
+            return
+        if self.authority.estop_latched and not was_estop:
+            self.executor.stop(controlled=False)
+        elif self.authority.controller is None and self.moving:
+            self.executor.stop(controlled=True)  # nobody holds authority any more
+
+    def _authorize(self, source: str, epoch: int) -> None:
+        reason = self.authority.check(source, epoch)
+        if reason is not None:
+            raise CommandRefused("no_authority", f"{source}@{epoch}: {reason}")
+
+    def servo(self, cmd: ServoChunk) -> None:
+        self._authorize(cmd.source, cmd.epoch)
+        steps = np.asarray(cmd.steps, dtype=float)  # (N, 7)
+        if np.any(steps[:, 6] == STOP_TOKEN):
+            steps = steps[steps[:, 6] != STOP_TOKEN]  # the stop token is for the supervisor, not a motion
+            if steps.size == 0:
+                self.executor.stop(controlled=True)
+                return
+        end = self.robot.tcp_pose()
+        for delta in steps[:, :6]:
+            end = P.apply_delta(end, delta)
+            self._check_workspace(end)
+        try:
+            self.executor.start_servo(steps[:, :6], steps[:, 6], cmd.dt, self.robot.tcp_pose())
+        except MotionError as exc:
+            raise CommandRefused("limits", str(exc)) from None
+        # The chunk itself says how long it runs: the watchdog counts from its end.
+        self.watchdog.set_required(True, self.robot.time)
+        self.watchdog.kick(self.robot.time + len(steps) * cmd.dt)
+        self._path_id = None
+
+    def path(self, cmd: PathCommand) -> None:
+        self._authorize(cmd.source, cmd.epoch)
+        for wp in cmd.waypoints:
+            self._check_workspace(wp.pose[:3])
+        waypoints = [PathWaypoint(np.asarray(w.pose), w.speed, w.accel, w.blend, w.gripper) for w in cmd.waypoints]
+        try:
+            self.executor.start_path(waypoints, self.robot.tcp_pose())
+        except MotionError as exc:
+            raise CommandRefused("limits", str(exc)) from None
+        self.watchdog.set_required(False, self.robot.time)
+        self._path_id, self._path_total, self._last_reported_index = cmd.path_id, len(waypoints), -1
+
+    def gripper(self, cmd: GripperCommand) -> None:
+        self._authorize(cmd.source, cmd.epoch)
+        self._command_gripper(cmd.position)
+
+    def stop(self, cmd: StopCommand) -> None:
+        """A stop is always safe: accepted from the supervisor and from the current controller."""
+        if cmd.source != "supervisor":
+            self._authorize(cmd.source, cmd.epoch)
+        self.executor.stop(controlled=cmd.controlled)
+        self.watchdog.set_required(False, self.robot.time)
+
+    def drop_monitor(self, cmd: DropMonitorCommand) -> None:
+        self._authorize(cmd.source, cmd.epoch)
+        if cmd.armed:
+            self.monitor.arm(self.robot.gripper_width())
+        else:
+            self.monitor.disarm()
+
+    def reset_robot(self) -> None:
+        """After the robot was reset (simulation): hold where it is, forget commands and arming."""
+        self.executor.reset(self.robot.tcp_pose())
+        self.monitor.disarm()
+        self.watchdog.set_required(False, self.robot.time)
+        self._path_id, self._settle = None, None
+        self._next_obs_t = self.robot.time
+
+    def _check_workspace(self, xyz) -> None:
+        if not self.config.workspace.contains(xyz):
+            raise CommandRefused("workspace", f"target {np.round(xyz, 4).tolist()} outside the workspace")
+
+    def _command_gripper(self, position: float) -> None:
+        self.robot.set_gripper(position)
+        self._settle = _GripperSettle(self.robot.time)
+
+    # --- one control period ----------------------------------------------------------------------
+
+    def step(self) -> StepOutput:
+        out = StepOutput()
+        now = self.robot.time
+        setpoint = self.executor.tick(self.robot.tcp_pose())
+        if setpoint.gripper is not None:
+            self._command_gripper(setpoint.gripper)
+        if setpoint.active:
+            if not self.robot.set_tcp_target(setpoint.pose, setpoint.velocity):
+                self.executor.stop(controlled=False)
+                self._report(out, "rejected", "IK failed: target unreachable within joint limits")
+        self._track_gripper_settle(now)
+        self._track_progress(out)
+        if self.watchdog.check(now):
+            self.executor.stop(controlled=True)
+            self.watchdog.set_required(False, now)
+            out.watchdog_stop = True
+        self.robot.step()
+        self._step_count += 1
+        if self._step_count % self._monitor_every == 0:
+            out.drop = self._check_drop()
+        if self._step_count % self._state_every == 0:
+            out.state = self.state()
+        if self.robot.time + 1e-9 >= self._next_obs_t:
+            self._next_obs_t = max(self._next_obs_t + self._obs_period, self.robot.time)
+            out.obs_due = True
+        return out
+
+    def _check_drop(self) -> DropEvent | None:
+        event = self.monitor.update(self.robot.time, self.robot.gripper_width(), self.robot.object_detected())
+        if event is None:
+            return None
+        self._drop_seq += 1
+        return DropEvent(t=event.t, seq=self._drop_seq, width_at_arm=float(np.clip(event.held_width, 0.0, 0.2)),
+                         width=float(np.clip(event.width, 0.0, 0.2)), reason=event.reason.value)
+
+    def _track_gripper_settle(self, now: float) -> None:
+        if self._settle is None:
+            return
+        s = self._settle
+        s.history.append((now, self.robot.gripper_width()))
+        window = self.config.gripper_settle_window_s
+        while s.history and s.history[0][0] < now - window:
+            s.history.pop(0)
+        widths = [w for _, w in s.history]
+        if now - s.commanded_at >= self.config.gripper_min_settle_s and \
+                max(widths) - min(widths) < self.config.gripper_settle_tolerance_m:
+            self._settle = None
+            self.executor.gripper_settled()
+
+    def _track_progress(self, out: StepOutput) -> None:
+        if self._path_id is None:
+            return
+        index = self.executor.waypoint_index
+        if index != self._last_reported_index:
+            self._last_reported_index = index
+            self._report(out, "running")
+        if not self.moving and self._settle is None:
+            self._report(out, "done" if index >= self._path_total - 1 else "stopped")
+            self._path_id = None
+
+    def _report(self, out: StepOutput, state: Literal["running", "done", "rejected", "stopped"],
+                reason: str = "") -> None:
+        if self._path_id is None:
+            return
+        self._progress_seq += 1
+        out.progress.append(MotionProgress(
+            t=self.robot.time, seq=self._progress_seq, path_id=self._path_id,
+            waypoint_index=self.executor.waypoint_index, total=self._path_total, state=state, reason=reason))
+        if state in ("rejected", "stopped"):
+            self._path_id = None
+
+    def state(self) -> RobotState:
+        self._state_seq += 1
+        r = self.robot
+        return RobotState(
+            t=r.time, seq=self._state_seq, joints=r.joint_positions().tolist(),
+            joint_velocities=r.joint_velocities().tolist(), tcp_pose=r.tcp_pose().tolist(),
+            gripper_width=float(np.clip(r.gripper_width(), 0.0, 0.2)),
+            gripper_command=float(np.clip(r.gripper_command(), 0.0, 1.0)),
+            object_detected=bool(r.object_detected()),
+            motion="estop" if self.authority.estop_latched else self.executor.state.value)
+
+    @property
+    def moving(self) -> bool:
+        return self.executor.state is not MotionState.IDLE

@@ -1,0 +1,59 @@
+"""Chunk execution around a backend: when to re-infer, how much of a chunk to run, and the stop
+token. Pure logic; the policy service is its Zenoh edge."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.messages import Observation
+from services.common.config import Frozen
+from vla.backend import PolicyBackend
+from vla.stop_token import StopTokenConfig, decode_chunk
+
+
+class RuntimeConfig(Frozen):
+    # Policy rate: one action step per 1/rate_hz seconds of robot time.
+    rate_hz: float = 10.0
+    # Steps of each chunk executed open-loop before the next inference (action chunking).
+    execute_steps: int = 4
+    # A decoded gripper value at or above this is the stop token (255 nominal; regression heads drift).
+    stop_threshold: float = 200.0
+
+
+@dataclass(frozen=True)
+class Decision:
+    steps: np.ndarray | None  # (k, 7) steps to send, or None
+    stop: bool  # the stop token was emitted
+    stop_value: float = 0.0
+
+
+class ChunkRunner:
+    def __init__(self, backend: PolicyBackend, config: RuntimeConfig):
+        self.backend = backend
+        self.config = config
+        self._next_t = 0.0
+        self.stopped = False
+
+    @property
+    def step_dt(self) -> float:
+        return 1.0 / self.config.rate_hz
+
+    def start(self, task: str, instruction: str, now_t: float) -> None:
+        """This role takes control (a new epoch): fresh backend state, infer at once."""
+        self.backend.reset(task, instruction)
+        self._next_t, self.stopped = now_t, False
+
+    def due(self, obs_t: float) -> bool:
+        return not self.stopped and obs_t + 1e-6 >= self._next_t
+
+    def act(self, obs: Observation) -> Decision:
+        chunk = np.asarray(self.backend.infer(obs), dtype=float).reshape(-1, 7)
+        decoded = decode_chunk(chunk, StopTokenConfig(self.config.stop_threshold))
+        executable = decoded.steps[: self.config.execute_steps]
+        if decoded.stopped and len(executable) == 0:
+            self.stopped = True
+            return Decision(None, True, decoded.stop_value)
+        self._next_t = obs.t + len(executable) * self.step_dt
+        return Decision(executable if len(executable) else None, False)
