@@ -52,7 +52,12 @@ def test_flat_dimm_is_grasped_across_its_height_not_its_length():
 def test_dropped_cpu_grasp_pose_is_at_its_centre(cell):
     from .test_grasp import _pick
 
+    from .driver import move_linear
+
     _pick(cell, "cpu", PL.paper8()[1])
+    aside = cell.commanded_tcp_pose()
+    aside[0] += 0.10  # off the socket (knocked above it, the CPU falls back into its seat)
+    move_linear(cell, aside, 0.2, 1.0)
     cell.knock_out()
     cell.step(int(1.5 / cell.config.timestep))
     truth = cell.truth()

@@ -50,8 +50,10 @@ _STALL_SPEED = 0.05  # rad/s of the gripper driver joint: slower counts as stall
 @dataclass
 class _Push:
     body: int
-    force: np.ndarray  # (3,) N, base frame
+    force: np.ndarray  # (3,) N, base frame: the largest push
     until: float  # sim time
+    applied: float = 0.0  # N along the push direction, last step
+    speed: float | None = None  # m/s relative to the TCP along the push direction, last step
 
 
 class SimCell:
@@ -243,10 +245,39 @@ class SimCell:
         xfrc = self.data.xfrc_applied
         for push in self._pushes:
             xfrc[push.body, :3] = 0.0
+        if not self._pushes:
+            return
         tcp = self.data.site_xpos[self._tcp]
         release = self.config.knock_out_release_distance
+        in_fingers = self._grasp_contacts()
         self._pushes = [
-            p for p in self._pushes if p.until > self.time and np.linalg.norm(self.data.xpos[p.body] - tcp) < release
+            p
+            for p in self._pushes
+            if p.until > self.time and np.linalg.norm(self.data.xpos[p.body] - tcp) < release and (in_fingers.left or in_fingers.right)
         ]
         for push in self._pushes:
-            xfrc[push.body, :3] += push.force
+            xfrc[push.body, :3] += self._poke(push)
+
+    def _poke(self, push: _Push) -> np.ndarray:
+        """A poker with a force limit that moves the part at ``knock_out_max_speed`` relative to the TCP:
+        it estimates what resists (grip friction) from the last step's acceleration and pushes just
+        enough, so a part the grip lets go of slides out instead of being shot through the table."""
+        limit = float(np.linalg.norm(push.force))
+        direction = push.force / max(limit, 1e-12)
+        mass = float(self.model.body_subtreemass[push.body])
+        dt = self.model.opt.timestep
+        speed = self._speed_along(push)
+        resist = 0.0
+        if push.speed is not None:
+            gravity = mass * float(self.model.opt.gravity @ direction)
+            resist = max(push.applied + gravity - mass * (speed - push.speed) / dt, 0.0)
+        push.applied = float(np.clip(mass * (self.config.knock_out_max_speed - speed) / dt + resist, 0.0, limit))
+        push.speed = speed
+        return push.applied * direction
+
+    def _speed_along(self, push: _Push) -> float:
+        body_v, tcp_v = np.zeros(6), np.zeros(6)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, push.body, body_v, 0)
+        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tcp, tcp_v, 0)
+        direction = push.force / max(np.linalg.norm(push.force), 1e-12)
+        return float((body_v[3:] - tcp_v[3:]) @ direction)

@@ -48,3 +48,4 @@ class SimConfig(BaseModel):
     knock_out_force: float = Field(100.0, gt=0.0)  # N, default push of knock_out(); the pads hold 40-80 N
     knock_out_duration: float = Field(0.2, gt=0.0)  # s, longest push
     knock_out_release_distance: float = Field(0.04, gt=0.0)  # m from the TCP: the push stops once it is out
+    knock_out_max_speed: float = Field(0.5, gt=0.0)  # m/s relative to the TCP: a poke, not a shot (no tunnelling)

@@ -47,12 +47,15 @@ def fingertip_below_tcp(width: float) -> float:
     gaps, depths = zip(*_FINGERTIP_DEPTH_TABLE, strict=True)
     return float(np.interp(width, gaps, depths))
 
-TABLE_SIZE = (0.6, 0.6, 0.02)  # half extents, m; the table top is the z = 0 plane of the base frame
+TABLE_SIZE = (0.6, 0.6, 0.1)  # half extents, m; the table top is the z = 0 plane of the base frame
+# Deep slabs: a box-box contact pushes a part out toward the side of the slab's centre it is on, so a
+# part knocked out at several m/s (mm per step) must not get past a thin slab's centre and tunnel.
 TABLE_CENTER = (0.15, -0.35)
 BOARD_CENTER = (0.10, -0.45)  # fixture board centre on the table, base frame
 BOARD_HALF = (0.25, 0.20)
 BOARD_THICKNESS = 0.012
 BOARD_TOP_Z = BOARD_THICKNESS  # fixtures stand on this plane
+BOARD_COLLISION_DEPTH = 0.1  # m the board's box extends down into the table (hidden there), see above
 
 WRIST_CAMERA_EYE = np.array([0.075, 0.0, 0.025])  # in the gripper base frame: beside the flange
 SIDE_CAMERA_EYE = np.array([0.62, -0.92, 0.50])  # base frame, fixed to the robot base's mount
@@ -109,8 +112,8 @@ def _add_environment(spec: mujoco.MjSpec) -> None:
     world.add_geom(
         name="board",
         type=mujoco.mjtGeom.mjGEOM_BOX,
-        size=[BOARD_HALF[0], BOARD_HALF[1], BOARD_THICKNESS / 2.0],
-        pos=[BOARD_CENTER[0], BOARD_CENTER[1], BOARD_THICKNESS / 2.0],
+        size=[BOARD_HALF[0], BOARD_HALF[1], (BOARD_THICKNESS + BOARD_COLLISION_DEPTH) / 2.0],
+        pos=[BOARD_CENTER[0], BOARD_CENTER[1], (BOARD_THICKNESS - BOARD_COLLISION_DEPTH) / 2.0],
         rgba=[0.2, 0.35, 0.25, 1.0],
         friction=[0.8, 0.005, 0.0001],
     )

@@ -127,6 +127,24 @@ class Task(abc.ABC):
     def pregrasp_tolerance(self) -> PregraspTolerance:
         return self.tolerance
 
+    def bind_parking(self, model: mujoco.MjModel, roots: list[str]) -> None:
+        """Remember the collision flags of every geom under ``roots`` (fixture and component bodies)."""
+        bodies = {model.body(r).id for r in roots}
+        for b in range(model.nbody):  # parents come before children in MuJoCo's body order
+            if model.body_parentid[b] in bodies:
+                bodies.add(b)
+        self._park_geoms = np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies], dtype=int)
+        self._park_flags = (model.geom_contype[self._park_geoms].copy(), model.geom_conaffinity[self._park_geoms].copy())
+        self._park_component = model.body(self.component_body).id
+
+    def set_parked(self, model: mujoco.MjModel, parked: bool) -> None:
+        """A parked task costs no contacts and its component floats where it was put (gravity
+        compensated): it is out of the scene. Restored when the task becomes active."""
+        contype, conaffinity = self._park_flags
+        model.geom_contype[self._park_geoms] = 0 if parked else contype
+        model.geom_conaffinity[self._park_geoms] = 0 if parked else conaffinity
+        model.body_gravcomp[self._park_component] = 1.0 if parked else 0.0
+
 
 def placement_frame(placement: Placement | None, board_top: float) -> np.ndarray:
     """Fixture frame pose (6,) for a placement; a parked fixture goes far from the work area."""

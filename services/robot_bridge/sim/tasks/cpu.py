@@ -196,6 +196,7 @@ class CpuTask(Task):
         self._geoms = {model.geom("cpu_plate").id}
         self._joints = {n: model.joint(n) for n in ("cpu_bracket_hinge", "cpu_lever_out", "cpu_lever_swing")}
         self._frame = placement_frame(None, BOARD_TOP_Z)
+        self.bind_parking(model, ["cpu_socket", self.component_body])
 
     @property
     def component_geoms(self) -> set[int]:
@@ -203,6 +204,7 @@ class CpuTask(Task):
 
     def place(self, model: mujoco.MjModel, data: mujoco.MjData, placement: Placement | None) -> None:
         self._frame = placement_frame(placement, BOARD_TOP_Z)
+        self.set_parked(model, placement is None)
         set_static_body(model, self._socket, self._frame)
         for joint in self._joints.values():
             data.qpos[joint.qposadr[0]] = 0.0

@@ -98,6 +98,7 @@ class RamTask(Task):
         self._free = model.joint("ram_free").id
         self._module_geoms = {model.geom("ram_pcb").id}
         self._frame = placement_frame(None, BOARD_TOP_Z)
+        self.bind_parking(model, ["ram_slot", self.component_body])
 
     @property
     def component_geoms(self) -> set[int]:
@@ -105,6 +106,7 @@ class RamTask(Task):
 
     def place(self, model: mujoco.MjModel, data: mujoco.MjData, placement: Placement | None) -> None:
         self._frame = placement_frame(placement, BOARD_TOP_Z)
+        self.set_parked(model, placement is None)
         set_static_body(model, self._slot, self._frame)
         seat = P.compose(self._frame, np.array([0.0, 0.0, MODULE_HALF[2], 0.0, 0.0, 0.0]))
         set_free_body(model, data, self._free, seat)
