@@ -21,7 +21,7 @@ from schemas.messages import (ControlReply, ControlRequest, EpisodeReport, Groun
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from services.supervisor.report import TruthLog, build_report
-from services.supervisor.state_machine import (Announce, FinishEpisode, InvokeSkill, LoopConfig, StopArm,
+from services.supervisor.state_machine import (CAN_RUN, Announce, FinishEpisode, InvokeSkill, LoopConfig, StopArm,
                                                SupervisorStateMachine, Transition)
 
 
@@ -72,6 +72,7 @@ class SupervisorService(Service):
         self._task: str | None = None
         self._last_announce = -1e9
         self._wall = 0.0  # monotonic time of the current loop turn
+        self._fail_every_grasp = False  # simulation experiment: every regrasp fails as well
         self._alive_sub = session.liveliness().declare_subscriber(
             self.keys.alive(), zenoh.handlers.RingChannel(64), history=True)
         self.serve(self.keys.supervisor_ctl, ControlRequest, self._on_ctl)
@@ -118,8 +119,9 @@ class SupervisorService(Service):
     def _run(self, request: ControlRequest) -> ControlReply:
         if request.task is None:
             return self._reply(False, "run needs a task (cpu or ram)")
-        if self.machine.mode not in (Mode.IDLE, Mode.DONE, Mode.FAILED):
-            return self._reply(False, f"cannot run in mode {self.machine.mode.value}")
+        if self.machine.mode not in CAN_RUN:  # checked before the simulation reset disturbs anything
+            hint = ": reset first" if self.machine.mode is Mode.ESTOP else ""
+            return self._reply(False, f"cannot run in mode {self.machine.mode.value}{hint}")
         if self.cell.profile == "sim" and not self._reset_sim(request):
             return self._reply(False, f"simulation reset failed: {self.counters.last_error}")
         instruction = str(request.options.get("instruction") or self.machine.config.instruction_for(request.task))
@@ -136,10 +138,12 @@ class SupervisorService(Service):
             self.counters.last_error = reply.message if reply is not None else self.counters.last_error
             return False
         self.truth = None
-        for kind in ("knock_out", "grasp_failure"):
-            if request.options.get(kind):
-                self.publish(self.keys.sim_perturb, Perturbation(kind=kind, at=request.options[kind]
-                                                                 if kind == "knock_out" else "now"))
+        if request.options.get("knock_out"):
+            self.publish(self.keys.sim_perturb, Perturbation(kind="knock_out", at=request.options["knock_out"]))
+        if request.options.get("grasp_failure"):
+            self.publish(self.keys.sim_perturb, Perturbation(kind="grasp_failure"))
+        # "every": each regrasp fails too, an episode the corrector cannot recover
+        self._fail_every_grasp = request.options.get("grasp_failure") == "every"
         return True
 
     def _reply(self, ok: bool, message: str) -> ControlReply:
@@ -185,6 +189,8 @@ class SupervisorService(Service):
         for action in transition.actions:
             if isinstance(action, Announce):
                 self._announce()
+                if action.mode is Mode.CORRECTOR and self._fail_every_grasp:
+                    self.publish(self.keys.sim_perturb, Perturbation(kind="grasp_failure"))
             elif isinstance(action, StopArm):
                 self.publish(self.keys.cmd_stop, StopCommand(source=self.name, epoch=self.machine.epoch,
                                                              controlled=action.controlled, reason=action.reason[:200]))

@@ -14,7 +14,7 @@ from services.robot_bridge.service import BridgeService
 from services.skills.service import SkillsService
 from services.supervisor.service import SupervisorService
 
-from .conftest import start_all
+from .conftest import start_all, wait_until
 
 ALL = (BridgeService, SkillsService, SupervisorService, PlannerService, CorrectorService)
 
@@ -50,3 +50,70 @@ def test_selfvla_episode_succeeds(session, task):
     assert report.final_success, report
     assert report.approaching and report.disassembly
     assert [e.mode for e in report.timeline][:3] == [Mode.PLANNER, Mode.SKILL, Mode.DONE]
+
+
+def test_stop_offset_fails_in_the_disassembly_stage(session):
+    cell = fast_cell(planner={"scripted": {"stop_offset_mm": 10.0}})
+    with start_all(session, cell, ALL):
+        report = run_episode(session, cell, "cpu", seed=3)
+    assert not report.approaching  # stopped outside the valid pre-grasp region
+    assert not report.disassembly and not report.final_success
+    assert Mode.SKILL in [e.mode for e in report.timeline]  # the skill ran and failed physically
+    assert report.timeline[-1].mode is Mode.FAILED
+    assert "skill failed" in report.ended_because or "corrector" in report.ended_because
+
+
+def test_knock_out_during_placement_is_recovered_by_the_corrector(session):
+    cell = fast_cell()
+    with start_all(session, cell, ALL):
+        report = run_episode(session, cell, "cpu", seed=4, options={"knock_out": "placement"})
+    modes = [e.mode for e in report.timeline]
+    assert Mode.CORRECTOR in modes, report
+    assert modes[modes.index(Mode.CORRECTOR) + 1] is Mode.SKILL  # the skill resumed
+    assert report.timeline[modes.index(Mode.CORRECTOR) + 1].note == "resume"
+    assert report.final_success, report
+    assert report.corrector_attempts == 1
+
+
+def test_unrecoverable_failure_ends_failed_within_the_retry_limit(session):
+    # Every grasp, the first and each regrasp, is made to fail: the corrector cannot recover.
+    cell = fast_cell(supervisor={"max_corrector_attempts": 1})
+    with start_all(session, cell, ALL) as services:
+        report = run_episode(session, cell, "ram", seed=5, options={"grasp_failure": "every"})
+        bridge = services[0]
+        assert wait_until(lambda: not bridge.core.moving)
+    assert not report.final_success
+    assert report.timeline[-1].mode is Mode.FAILED
+    assert report.corrector_attempts == 1 and "attempts exhausted" in report.ended_because
+    assert Mode.CORRECTOR in [e.mode for e in report.timeline]
+
+
+def test_estop_during_a_skill_stops_the_arm_and_refuses_motion_until_reset(session):
+    from schemas import codec
+    from schemas.messages import PathCommand, PathWaypoint
+    from services.robot_bridge.motion import MotionState
+
+    cell = fast_cell()
+    with start_all(session, cell, ALL) as services:
+        bridge, supervisor = services[0], services[2]
+        ctl = cell.keys.supervisor_ctl
+        assert query(session, ctl, ControlRequest(command="run", task="ram", seed=2), ControlReply, 10.0).ok
+        assert wait_until(lambda: supervisor.machine.mode is Mode.SKILL and bridge.core.moving, timeout=300)
+        reply = query(session, ctl, ControlRequest(command="estop"), ControlReply, 5.0)
+        assert reply.ok and reply.mode is Mode.ESTOP
+        assert wait_until(lambda: bridge.core.authority.estop_latched, timeout=5)
+        stopped_at = bridge.core.robot.time
+        assert bridge.core.executor.state is MotionState.IDLE  # held at the next control period
+        assert wait_until(lambda: bridge.core.robot.time > stopped_at + 0.3, timeout=30)
+        assert float(abs(bridge.core.robot.joint_velocities()).max()) < 0.02
+        # a motion command, even from the last controller with the current epoch, is refused
+        pose = list(map(float, bridge.core.robot.tcp_pose()))
+        before = bridge.counters.rejected_by_reason.get("no_authority", 0)
+        session.put(cell.keys.cmd_path, codec.encode(PathCommand(
+            source="skills", epoch=bridge.core.authority.epoch, path_id="after-estop",
+            waypoints=[PathWaypoint(pose=pose, speed=0.1, accel=0.5, blend=0.0)])))
+        assert wait_until(lambda: bridge.counters.rejected_by_reason.get("no_authority", 0) == before + 1)
+        assert not bridge.core.moving
+        run = query(session, ctl, ControlRequest(command="run", task="ram", seed=2), ControlReply, 10.0)
+        assert not run.ok and "reset" in run.message
+        assert query(session, ctl, ControlRequest(command="reset"), ControlReply, 5.0).mode is Mode.IDLE

@@ -23,8 +23,8 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def cell_procs(tmp_path):
+def cell_config_file(tmp_path):
+    """A single-host cell config on a free loopback port, so tests never meet a user's cell."""
     zen = deploy_dir() / "zenoh"
     config = {
         "cell": "citest",
@@ -36,6 +36,12 @@ def cell_procs(tmp_path):
     }
     path = tmp_path / "cell.yaml"
     path.write_text(yaml.safe_dump(config))
+    return path
+
+
+@pytest.fixture
+def cell_procs(tmp_path):
+    path = cell_config_file(tmp_path)
     procs = CellProcesses.for_profile(config=str(path), run_dir=str(tmp_path / "run"))
     yield procs
     procs.down()
