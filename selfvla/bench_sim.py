@@ -1,5 +1,6 @@
-"""``selfvla bench sim``: how fast the simulated cell runs with cameras, and how quickly the drop
-monitor reports a slip. Numbers, not a timed test."""
+"""``selfvla bench sim``: how fast the simulated cell runs with its cameras, and how quickly the drop
+monitor reports a slip. Both drive the bridge core (executor, IK, physics) through the scripted
+reference skill; they print numbers and are not timed tests."""
 
 from __future__ import annotations
 
@@ -8,73 +9,128 @@ import time
 import numpy as np
 from tqdm import tqdm
 
+from schemas.messages import Mode, ModeAnnouncement, PathCommand, PathWaypoint
 from services.robot_bridge.core import BridgeCore, CoreConfig
 from services.robot_bridge.motion import MotionLimits
 from services.robot_bridge.service import _reset_sim
 
 
-def _new_core(task: str, seed: int, obs_hz: float):
+def _core(task: str, seed: int, obs_hz: float):
     from services.robot_bridge.sim.cell import SimCell
     from services.robot_bridge.sim.config import SimConfig
 
     sim = SimCell(SimConfig())
     _reset_sim(sim, task, "test", seed)
-    return sim, BridgeCore(CoreConfig(obs_hz=obs_hz), sim, MotionLimits())
+    core = BridgeCore(CoreConfig(obs_hz=obs_hz), sim, MotionLimits())
+    core.update_mode(ModeAnnouncement(mode=Mode.SKILL, epoch=1, controller="skills", t=0.0))
+    return sim, core
 
 
-def speed(sim_seconds: float = 10.0, size: int = 128, policy_hz: float = 10.0) -> dict:
-    """Real-time factor in fast pacing with both cameras rendered at the policy rate."""
-    sim, core = _new_core("cpu", 0, policy_hz)
-    steps = int(sim_seconds / core.config.dt)
-    render_s = 0.0
-    t0 = time.perf_counter()
-    for _ in tqdm(range(steps), desc="bench sim", unit="step", leave=False):
+def _reference_path(sim, until: int | None = None) -> PathCommand:
+    """Approach the pre-grasp pose, then the task's reference skill (up to waypoint ``until``)."""
+    start = sim.pregrasp_pose()
+    skill = sim.task.reference_skill(sim.placement)
+    waypoints = [PathWaypoint(pose=list(map(float, start)), speed=0.25, accel=1.0, blend=0.0)]
+    for w in skill.as_dicts()[:until]:
+        waypoints.append(PathWaypoint(pose=list(map(float, w["pose"])), speed=w["speed"], accel=w["accel"],
+                                      blend=w["blend"], gripper=w["gripper"]))
+    return PathCommand(source="skills", epoch=1, path_id="bench", waypoints=waypoints)
+
+
+def _run_path(core: BridgeCore, on_step=None, max_steps: int = 100_000) -> None:
+    for _ in range(max_steps):
         out = core.step()
+        if on_step is not None:
+            on_step(out)
+        if any(p.state != "running" for p in out.progress):
+            return
+
+
+def speed(size: int = 128, policy_hz: float = 10.0) -> dict:
+    """Real-time factor in fast pacing over a whole CPU reference skill, both cameras rendered at the
+    policy rate."""
+    sim, core = _core("cpu", 0, policy_hz)
+    render_s, frames = 0.0, 0
+
+    def render(out):
+        nonlocal render_s, frames
         if out.obs_due:
             r0 = time.perf_counter()
             for cam in ("wrist", "side"):
                 sim.render(cam, size, size)
             render_s += time.perf_counter() - r0
-    wall = time.perf_counter() - t0
-    return {"sim_s": sim_seconds, "wall_s": round(wall, 3), "realtime_factor": round(sim_seconds / wall, 2),
-            "render_share": round(render_s / wall, 3), "image": f"{size}x{size}", "policy_hz": policy_hz,
-            "target_realtime_factor": 5.0}
+            frames += 1
+
+    core.path(_reference_path(sim))
+    t_sim, t0 = sim.time, time.perf_counter()
+    _run_path(core, render)
+    wall, simulated = time.perf_counter() - t0, sim.time - t_sim
+    return {"sim_s": round(simulated, 2), "wall_s": round(wall, 2), "realtime_factor": round(simulated / wall, 2),
+            "render_share": round(render_s / wall, 3), "frames": frames, "image": f"{size}x{size}",
+            "policy_hz": policy_hz, "target_realtime_factor": 5.0}
 
 
-def drop_latency(trials: int = 10) -> dict:
-    """Sim time from the slip (the component leaves the fingers, ground truth) to the drop event, and
-    the wall-clock period of the 50 Hz monitor when paced in real time."""
-    from services.robot_bridge.sim import reference
+SLIP_MM = 0.5  # the component has slipped once it moved this far relative to the TCP
 
-    latencies, periods = [], []
-    for trial in tqdm(range(trials), desc="drop latency", leave=False):
-        sim, core = _new_core("ram", trial, 30.0)
-        held_at = reference.grasp_and_lift(sim, core)
-        core.monitor.arm(sim.time, sim.gripper_width(), sim.object_detected())
+
+def drop_latency(trials: int = 8) -> dict:
+    """Sim time from the slip (ground truth: the component moved SLIP_MM relative to the fingers) to the
+    drop event, then the wall-clock period of the 50 Hz monitor with the bridge paced in real time."""
+    latencies = []
+    for trial in tqdm(range(trials), desc="drop latency", unit="trial", leave=False):
+        sim, core = _extracted_ram(trial)
+        grip = _component_in_tcp(sim)
+        core.monitor.arm(sim.gripper_width())
         sim.knock_out()
-        slip_t, event_t = None, None
-        wall_prev = None
+        slip_t = None
         for _ in range(int(2.0 / core.config.dt)):
-            step_start = time.perf_counter()
             out = core.step()
-            if slip_t is None and not sim.truth()["component_held"]:
+            if slip_t is None and np.linalg.norm(_component_in_tcp(sim) - grip) * 1e3 > SLIP_MM:
                 slip_t = sim.time
-            if core._step_count % core._monitor_every == 0:
-                if wall_prev is not None:
-                    periods.append(step_start - wall_prev)
-                wall_prev = step_start
             if out.drop is not None:
-                event_t = out.drop.t
+                latencies.append((out.drop.t - (slip_t if slip_t is not None else out.drop.t)) * 1e3)
                 break
-            spare = core.config.dt - (time.perf_counter() - step_start)
-            if spare > 0:
-                time.sleep(spare)  # real-time pacing, as the bridge runs on a robot
-        if slip_t is not None and event_t is not None:
-            latencies.append((event_t - slip_t) * 1e3)
-    lat = np.array(latencies) if latencies else np.array([np.nan])
-    per = np.array(periods) * 1e3 if periods else np.array([np.nan])
+        sim.close()
+    lat = np.array(latencies or [np.nan])
     return {"trials": trials, "detected": len(latencies),
-            "latency_ms": {"p50": round(float(np.percentile(lat, 50)), 2), "p99": round(float(np.percentile(lat, 99)), 2)},
-            "monitor_period_ms": {"mean": round(float(np.mean(per)), 3), "std": round(float(np.std(per)), 3),
-                                  "p99": round(float(np.percentile(per, 99)), 3)},
-            "target_latency_p99_ms": 25.0}
+            "slip_to_event_ms": {"p50": _r(np.nanpercentile(lat, 50)), "p99": _r(np.nanpercentile(lat, 99)),
+                                 "max": _r(np.nanmax(lat))},
+            "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
+
+
+def _extracted_ram(seed: int):
+    """A RAM module extracted and lifted by the reference skill, held in the gripper."""
+    sim, core = _core("ram", seed, 30.0)
+    place_start = sim.task.reference_skill(sim.placement).place_start
+    core.path(_reference_path(sim, until=place_start))
+    _run_path(core)
+    return sim, core
+
+
+def _component_in_tcp(sim) -> np.ndarray:
+    """The component's position in the TCP frame (3,)."""
+    from geometry import pose as P
+
+    return P.relative(sim.tcp_pose(), np.asarray(sim.truth()["component_pose"]))[:3]
+
+
+def _monitor_period(seconds: float = 3.0) -> dict:
+    """Wall-clock period of the drop monitor with the bridge core paced in real time, monitor armed."""
+    sim, core = _extracted_ram(0)
+    core.monitor.arm(sim.gripper_width())
+    ticks, t0 = [], time.perf_counter()
+    for i in range(int(seconds / core.config.dt)):
+        core.step()
+        if core.monitor_ticked:
+            ticks.append(time.perf_counter())
+        spare = t0 + (i + 1) * core.config.dt - time.perf_counter()
+        if spare > 0:
+            time.sleep(spare)
+    sim.close()
+    periods = np.diff(ticks) * 1e3
+    return {"mean": _r(periods.mean()), "std": _r(periods.std()), "p99": _r(np.percentile(periods, 99)),
+            "configured": _r(core.monitor_period_s * 1e3)}
+
+
+def _r(x) -> float:
+    return round(float(x), 2)

@@ -52,6 +52,10 @@ def _cmd_bench(args) -> int:
         from selfvla import bench_sim
 
         result = {"speed": bench_sim.speed(), "drop_monitor": bench_sim.drop_latency()}
+    elif args.what == "loop":
+        from selfvla.bench_loop import bench_loop
+
+        result = bench_loop(args.episodes)
     else:
         result = {"codec": bench.bench_codec, "bus": bench.bench_bus}[args.what]()
     print(json.dumps({args.what: result}, indent=None if args.json else 2))
@@ -110,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--config", help="base cell config (default deploy/config/sim.yaml)")
     demo.set_defaults(fn=_cmd_demo)
     bench = sub.add_parser("bench", help="benchmarks that print numbers")
-    bench.add_argument("what", choices=["codec", "bus", "sim"])
+    bench.add_argument("what", choices=["codec", "bus", "sim", "loop"])
+    bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop`")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(fn=_cmd_bench)
     skills = sub.add_parser("skills", help="the skill library").add_subparsers(dest="skills_cmd", required=True)

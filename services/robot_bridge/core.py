@@ -113,6 +113,7 @@ class BridgeCore:
         self._path_total = 0
         self._last_reported_index = -1
         self._settle: _GripperSettle | None = None
+        self.monitor_ticked = False  # the drop monitor ran in the last step
 
     # --- commands ------------------------------------------------------------------------------
 
@@ -217,7 +218,8 @@ class BridgeCore:
             out.watchdog_stop = True
         self.robot.step()
         self._step_count += 1
-        if self._step_count % self._monitor_every == 0:
+        self.monitor_ticked = self._step_count % self._monitor_every == 0
+        if self.monitor_ticked:
             out.drop = self._check_drop()
         if self._step_count % self._state_every == 0:
             out.state = self.state()
@@ -280,6 +282,10 @@ class BridgeCore:
             gripper_command=float(np.clip(r.gripper_command(), 0.0, 1.0)),
             object_detected=bool(r.object_detected()),
             motion="estop" if self.authority.estop_latched else self.executor.state.value)
+
+    @property
+    def monitor_period_s(self) -> float:
+        return self._monitor_every * self.config.dt
 
     @property
     def moving(self) -> bool:
