@@ -45,6 +45,7 @@ HOME_TCP = frames.tool_down(frames.fixture_pose(0.10, -0.45, 0.0, 0.0), [0.0, 0.
 HOME_JOINT_SPEED = 0.8  # rad/s, largest joint speed of home()
 SETTLE_TIME = 0.3  # s of physics after reset so contacts settle before anything moves
 _STALL_SPEED = 0.05  # rad/s of the gripper driver joint: slower counts as stalled
+_POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
 @dataclass
@@ -53,7 +54,6 @@ class _Push:
     force: np.ndarray  # (3,) N, base frame: the largest push
     until: float  # sim time
     applied: float = 0.0  # N along the push direction, last step
-    speed: float | None = None  # m/s relative to the TCP along the push direction, last step
 
 
 class SimCell:
@@ -259,25 +259,48 @@ class SimCell:
             xfrc[push.body, :3] += self._poke(push)
 
     def _poke(self, push: _Push) -> np.ndarray:
-        """A poker with a force limit that moves the part at ``knock_out_max_speed`` relative to the TCP:
-        it estimates what resists (grip friction) from the last step's acceleration and pushes just
-        enough, so a part the grip lets go of slides out instead of being shot through the table."""
+        """A poker with a force limit that moves the part at ``knock_out_max_speed`` relative to the TCP,
+        like a rod driven at that speed: it pushes with the force (at most the limit) that brings the
+        part's speed after this step to the poker's speed, and with none once the part is faster (a
+        poker cannot pull). The force is found implicitly: the constrained dynamics of this step
+        (``mj_forward``, grip friction included) are evaluated for trial forces, so the step in which
+        the grip lets go does not get the full breakaway force (which would shoot a 30 g part at metres
+        per second through the board) but just what keeps it at the poker's speed."""
         limit = float(np.linalg.norm(push.force))
         direction = push.force / max(limit, 1e-12)
-        mass = float(self.model.body_subtreemass[push.body])
-        dt = self.model.opt.timestep
-        speed = self._speed_along(push)
-        resist = 0.0
-        if push.speed is not None:
-            gravity = mass * float(self.model.opt.gravity @ direction)
-            resist = max(push.applied + gravity - mass * (speed - push.speed) / dt, 0.0)
-        push.applied = float(np.clip(mass * (self.config.knock_out_max_speed - speed) / dt + resist, 0.0, limit))
-        push.speed = speed
+        target = self.config.knock_out_max_speed
+        xfrc = self.data.xfrc_applied[push.body, :3]
+        base = xfrc.copy()  # other pushes on the same body, this step
+        relative = None
+
+        def speed_after(force: float) -> float:
+            nonlocal relative
+            xfrc[:] = base + force * direction
+            mujoco.mj_forward(self.model, self.data)
+            if relative is None:  # (3, nv) part minus TCP linear velocity, at this step's positions
+                relative = self._relative_jacobian(push.body)
+            qvel_next = self.data.qvel + self.data.qacc * self.model.opt.timestep
+            return float(direction @ (relative @ qvel_next))
+
+        lo, hi = 0.0, limit
+        if speed_after(lo) >= target:
+            hi = lo
+        elif speed_after(hi) <= target:
+            lo = hi
+        else:
+            for _ in range(_POKE_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                if speed_after(mid) > target:
+                    hi = mid
+                else:
+                    lo = mid
+        xfrc[:] = base
+        push.applied = lo
         return push.applied * direction
 
-    def _speed_along(self, push: _Push) -> float:
-        body_v, tcp_v = np.zeros(6), np.zeros(6)
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_BODY, push.body, body_v, 0)
-        mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_SITE, self._tcp, tcp_v, 0)
-        direction = push.force / max(np.linalg.norm(push.force), 1e-12)
-        return float((body_v[3:] - tcp_v[3:]) @ direction)
+    def _relative_jacobian(self, body: int) -> np.ndarray:
+        """(3, nv) Jacobian of the part's origin velocity relative to the TCP's, base frame."""
+        jac_body, jac_tcp = np.zeros((3, self.model.nv)), np.zeros((3, self.model.nv))
+        mujoco.mj_jacBody(self.model, self.data, jac_body, None, body)
+        mujoco.mj_jacSite(self.model, self.data, jac_tcp, None, self._tcp)
+        return jac_body - jac_tcp
