@@ -76,6 +76,7 @@ class StepOutput:
     drop: DropEvent | None = None
     progress: list[MotionProgress] = field(default_factory=list)
     watchdog_stop: bool = False
+    unreachable: bool = False  # the setpoint left the joint limits: the arm was stopped
 
 
 @dataclass
@@ -139,6 +140,9 @@ class BridgeCore:
             if steps.size == 0:
                 self.executor.stop(controlled=True)
                 return
+        speed = np.linalg.norm(steps[:, :3], axis=1).max() / cmd.dt
+        if speed > self.limits.max_linear_speed:
+            raise CommandRefused("limits", f"chunk asks {speed:.3f} m/s > {self.limits.max_linear_speed} m/s")
         end = self.robot.tcp_pose()
         for delta in steps[:, :6]:
             end = P.apply_delta(end, delta)
@@ -154,8 +158,11 @@ class BridgeCore:
 
     def path(self, cmd: PathCommand) -> None:
         self._authorize(cmd.source, cmd.epoch)
-        for wp in cmd.waypoints:
+        for i, wp in enumerate(cmd.waypoints):
             self._check_workspace(wp.pose[:3])
+            if wp.speed > self.limits.max_linear_speed or wp.accel > self.limits.max_linear_accel:
+                raise CommandRefused("limits", f"waypoint {i}: {wp.speed} m/s, {wp.accel} m/s^2 beyond "
+                                     f"{self.limits.max_linear_speed} m/s, {self.limits.max_linear_accel} m/s^2")
         waypoints = [PathWaypoint(np.asarray(w.pose), w.speed, w.accel, w.blend, w.gripper) for w in cmd.waypoints]
         try:
             self.executor.start_path(waypoints, self.robot.tcp_pose())
@@ -209,6 +216,7 @@ class BridgeCore:
         if setpoint.active:
             if not self.robot.set_tcp_target(setpoint.pose, setpoint.velocity):
                 self.executor.stop(controlled=False)
+                out.unreachable = True
                 self._report(out, "rejected", "IK failed: target unreachable within joint limits")
         self._track_gripper_settle(now)
         self._track_progress(out)

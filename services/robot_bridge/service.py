@@ -199,6 +199,8 @@ class BridgeService(Service):
             self.publish(k.event_drop, out.drop)
         if out.watchdog_stop:
             self.counters.last_error = "watchdog: no fresh servo command, controlled stop"
+        if out.unreachable:
+            self.reject(self.keys.cmd_all, "joint_limits", "setpoint unreachable within joint limits: arm stopped")
         if out.obs_due:
             self._publish_obs()
         if self.sim is not None:

@@ -1,0 +1,89 @@
+"""The bridge refuses and reports commands that would leave its limits, stops on a stale servo stream,
+and never runs ahead of the wall clock in real-time pacing."""
+
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from schemas import codec
+from schemas.messages import (CommandRejected, Mode, ModeAnnouncement, PathCommand, PathWaypoint, ServoChunk)
+from services.common.config import load_config
+from services.common.session import in_process_config
+from services.robot_bridge.motion import MotionState
+from services.robot_bridge.service import BridgeService
+
+from .conftest import start_all, wait_until
+from .test_episode_in_process import fast_cell
+
+
+@pytest.fixture
+def bridge_on_bus():
+    session = zenoh.open(in_process_config())
+    cell = fast_cell()
+    with start_all(session, cell, (BridgeService,)) as (bridge,):
+        rejected = session.declare_subscriber(cell.keys.event_rejected, zenoh.handlers.FifoChannel(16))
+        session.put(cell.keys.supervisor_mode, codec.encode(
+            ModeAnnouncement(mode=Mode.PLANNER, epoch=1, controller="planner", t=0.0)))
+        assert wait_until(lambda: bridge.core.authority.epoch == 1)
+        yield session, cell, bridge, rejected
+    session.close()
+
+
+def _rejection(sub, timeout=20.0) -> CommandRejected:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if (s := sub.try_recv()) is not None:
+            return codec.decode(s.payload.to_bytes(), CommandRejected)
+        time.sleep(0.01)
+    raise AssertionError("no rejection event")
+
+
+def test_servo_chunk_leaving_the_workspace_is_refused(bridge_on_bus):
+    session, cell, bridge, rejected = bridge_on_bus
+    down = [[0.0, 0.0, -0.02, 0.0, 0.0, 0.0, 0.0]] * 40  # 80 cm down: through the table
+    session.put(cell.keys.cmd_servo, codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.1, steps=down)))
+    event = _rejection(rejected)
+    assert "workspace" in event.reason
+    assert bridge.counters.rejected_by_reason["workspace"] == 1 and not bridge.core.moving
+
+
+def test_too_fast_servo_chunk_is_refused(bridge_on_bus):
+    session, cell, bridge, rejected = bridge_on_bus
+    fast = [[0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]] * 3  # 2 m/s at dt 0.01
+    session.put(cell.keys.cmd_servo, codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.01, steps=fast)))
+    assert "m/s" in _rejection(rejected).reason
+    assert bridge.counters.rejected_by_reason["limits"] == 1
+
+
+def test_path_beyond_speed_limit_is_refused(bridge_on_bus):
+    session, cell, bridge, rejected = bridge_on_bus
+    session.put(cell.keys.supervisor_mode, codec.encode(
+        ModeAnnouncement(mode=Mode.SKILL, epoch=2, controller="skills", t=0.0)))
+    assert wait_until(lambda: bridge.core.authority.epoch == 2)
+    pose = list(map(float, bridge.core.robot.tcp_pose()))
+    session.put(cell.keys.cmd_path, codec.encode(PathCommand(source="skills", epoch=2, path_id="fast", waypoints=[
+        PathWaypoint(pose=pose, speed=2.5, accel=1.0, blend=0.0)])))
+    assert "beyond" in _rejection(rejected).reason
+
+
+def test_servo_stream_that_goes_quiet_is_stopped_by_the_watchdog(bridge_on_bus):
+    session, cell, bridge, _ = bridge_on_bus
+    step = [[0.002, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+    session.put(cell.keys.cmd_servo, codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.5, steps=step)))
+    assert wait_until(lambda: bridge.core.executor.state is MotionState.SERVO)
+    assert wait_until(lambda: bridge.core.watchdog.expiries == 1, timeout=60)
+    assert wait_until(lambda: not bridge.core.moving)
+
+
+def test_realtime_pacing_never_runs_ahead_of_the_wall_clock():
+    session = zenoh.open(in_process_config())
+    cell = load_config(None)
+    with start_all(session, cell, (BridgeService,)) as (bridge,):
+        assert wait_until(lambda: bridge.core.robot.time > 0.35)
+        sim0, wall0 = bridge.core.robot.time, time.monotonic()
+        time.sleep(1.0)
+        advanced, elapsed = bridge.core.robot.time - sim0, time.monotonic() - wall0
+    session.close()
+    assert 0.0 < advanced <= elapsed + 0.05
