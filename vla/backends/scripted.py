@@ -39,9 +39,25 @@ class ScriptedConfig(Frozen):
     fade_distance: float = 0.05
     # Stop this far from the true pre-grasp pose, along the tool x axis (mm): for tolerance studies.
     stop_offset_mm: float = 0.0
-    # Corrector: lift after the regrasp (m) and how many steps the close is held.
+    # Corrector: lift after the regrasp (m); the close is held at least close_hold_steps inferences and
+    # until the width changed less than settle_width_m (m) between two (at most close_max_steps).
     lift_height: float = 0.05
-    close_hold_steps: int = 6
+    close_hold_steps: int = 3
+    close_max_steps: int = 10
+    settle_width_m: float = 0.0003
+    # The component counts as at rest after rest_samples truth samples slower than these (m/s, rad/s);
+    # its grasp pose is latched only then, and re-latched if it moves more than relatch_distance (m).
+    rest_speed: float = 0.005
+    rest_angular_speed: float = 0.05
+    rest_samples: int = 2
+    relatch_distance: float = 0.002
+    # Open enough to descend over the component (m); closed below empty_width (m) holds nothing.
+    open_width: float = 0.06
+    empty_width: float = 0.002
+    # Missed regrasps retried from 'open' before the stop token is emitted regardless.
+    max_regrasps: int = 2
+    # A truth sample older than this (s) than the observation is not used for the grasp check.
+    truth_max_age: float = 0.15
     seed: int = 0
 
 
@@ -97,33 +113,69 @@ class ScriptedPlanner:
 
 
 class ScriptedCorrector:
+    """Stages: ``open`` (open the hand, go above the component, latch its grasp pose once it lies at
+    rest), ``descend`` (back to ``open`` if the component moves meanwhile), ``close`` (until the
+    fingers stopped moving), ``lift``, then a grasp check: holding it, the stop token; missed, a
+    regrasp from ``open`` (at most ``max_regrasps``, then the stop token all the same, so the skill's
+    own checks and the supervisor's retry limit decide)."""
+
     name = "scripted"
     needs_truth = True
 
     def __init__(self, config: ScriptedConfig):
         self.config = config
         self.truth: GroundTruth | None = None
-        self._stage = "open"
-        self._hold = 0
-        self._grasp: np.ndarray | None = None
+        self.reset("", "")
 
     def reset(self, task: str, instruction: str) -> None:
         self._stage, self._hold, self._grasp = "open", 0, None
+        self._regrasps = 0
+        self._last_width: float | None = None
+        self._previous: GroundTruth | None = None  # the truth sample before self.truth
+        self._rest = 0  # consecutive truth samples with the component (nearly) still
 
     def observe_truth(self, truth: GroundTruth) -> None:
-        self.truth = truth
+        if self.truth is not None and truth.seq == self.truth.seq:
+            return
+        self._previous, self.truth = self.truth, truth
+        if self._previous is None or truth.t <= self._previous.t:
+            self._rest = 0
+            return
+        moved, turned = error(np.asarray(self._previous.component_pose), np.asarray(truth.component_pose))
+        speed = moved / (truth.t - self._previous.t)
+        still = speed < self.config.rest_speed and turned / (truth.t - self._previous.t) < self.config.rest_angular_speed
+        self._rest = self._rest + 1 if still else 0
+
+    @property
+    def stage(self) -> str:
+        return self._stage
+
+    @property
+    def component_at_rest(self) -> bool:
+        return self._rest >= self.config.rest_samples
 
     def infer(self, obs: Observation) -> np.ndarray:
         if self.truth is None:
             return np.zeros((1, 7))
         tcp = np.asarray(obs.state.tcp_pose)
-        stage = getattr(self, f"_{self._stage}")
-        return stage(tcp, obs)
+        chunk = getattr(self, f"_{self._stage}")(tcp, obs)
+        stops = chunk[:, 6] == STOP_TOKEN
+        if stops.any() and (len(chunk) != 1 or np.any(chunk[:, :6] != 0.0)):
+            raise AssertionError("a corrector chunk holds the stop token and a motion")
+        return chunk
 
     def _chunk(self, tcp, target, gripper, speed=None) -> np.ndarray:
         c = self.config
         return chunk_toward(tcp, target, c.chunk_steps, (speed or c.speed) * c.step_dt,
                             c.angular_speed * c.step_dt, gripper)
+
+    def _hold_still(self, gripper: float) -> np.ndarray:
+        return np.tile(np.array([0, 0, 0, 0, 0, 0, gripper], dtype=float), (self.config.chunk_steps, 1))
+
+    @staticmethod
+    def _stop() -> np.ndarray:
+        """The stop token alone: no motion in the same chunk."""
+        return np.array([[0, 0, 0, 0, 0, 0, STOP_TOKEN]], dtype=float)
 
     def _above(self, pose: np.ndarray, height: float) -> np.ndarray:
         up = np.asarray(pose, dtype=float).copy()
@@ -131,26 +183,51 @@ class ScriptedCorrector:
         return up
 
     def _open(self, tcp, obs):
-        self._grasp = np.asarray(self.truth.grasp_pose)  # latch where the component lies now
-        via = self._above(self._grasp, self.config.via_height)
-        if obs.state.gripper_width > 0.06 and error(tcp, via)[0] < 0.004:
+        c = self.config
+        grasp = np.asarray(self.truth.grasp_pose)  # where the component lies now (it may still move)
+        via = self._above(grasp, c.via_height)
+        if self.component_at_rest and obs.state.gripper_width > c.open_width and error(tcp, via)[0] < 0.004:
+            self._grasp = grasp  # latched only once it lies still
             self._stage = "descend"
+            return self._chunk(tcp, self._grasp, 0.0, c.fine_speed)
         return self._chunk(tcp, via, 0.0)
 
     def _descend(self, tcp, obs):
         c = self.config
+        moved = error(self._grasp, np.asarray(self.truth.grasp_pose))[0]
+        if moved > c.relatch_distance:
+            self._stage = "open"  # it moved (or was nudged): latch afresh from above
+            return self._open(tcp, obs)
         if error(tcp, self._grasp)[0] < c.stop_tolerance_m * 2:
-            self._stage = "close"
+            self._stage, self._hold, self._last_width = "close", 0, None
+            return self._close(tcp, obs)
         return self._chunk(tcp, self._grasp, 0.0, c.fine_speed)
 
     def _close(self, tcp, obs):
-        self._hold += 1
-        if self._hold >= self.config.close_hold_steps:
+        c = self.config
+        width = obs.state.gripper_width
+        settled = self._last_width is not None and abs(width - self._last_width) < c.settle_width_m
+        self._last_width = width
+        if obs.state.gripper_command >= 1.0 and self._hold >= c.close_hold_steps and (settled or self._hold >= c.close_max_steps):
             self._stage = "lift"
-        return np.tile(np.array([0, 0, 0, 0, 0, 0, 1.0]), (self.config.chunk_steps, 1))
+            return self._lift(tcp, obs)
+        self._hold += 1
+        return self._hold_still(1.0)
 
     def _lift(self, tcp, obs):
-        top = self._above(self._grasp, self.config.lift_height)
-        if error(tcp, top)[0] < 0.003:
-            return np.array([[0, 0, 0, 0, 0, 0, STOP_TOKEN]], dtype=float)
-        return self._chunk(tcp, top, 1.0, self.config.fine_speed * 2)
+        c = self.config
+        top = self._above(self._grasp, c.lift_height)
+        if error(tcp, top)[0] >= 0.003:
+            return self._chunk(tcp, top, 1.0, c.fine_speed * 2)
+        if self.truth.t < obs.t - c.truth_max_age:
+            return self._hold_still(1.0)  # judge the grasp on a fresh sample
+        if self._holds(obs) or self._regrasps >= c.max_regrasps:
+            return self._stop()
+        self._regrasps += 1  # missed: open and try again where it lies now
+        self._stage, self._grasp = "open", None
+        return self._hold_still(0.0)
+
+    def _holds(self, obs) -> bool:
+        """Privileged check (both pads on the lifted component), and the hand did not close on nothing."""
+        held = self.truth.flags.get("component_held", True)
+        return bool(held and obs.state.gripper_width > self.config.empty_width)
