@@ -45,6 +45,7 @@ HOME_TCP = frames.tool_down(frames.fixture_pose(0.10, -0.45, 0.0, 0.0), [0.0, 0.
 HOME_JOINT_SPEED = 0.8  # rad/s, largest joint speed of home()
 SETTLE_TIME = 0.3  # s of physics after reset so contacts settle before anything moves
 _STALL_SPEED = 0.05  # rad/s of the gripper driver joint: slower counts as stalled
+_POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
@@ -54,6 +55,7 @@ class _Push:
     force: np.ndarray  # (3,) N, base frame: the largest push
     until: float  # sim time
     applied: float = 0.0  # N along the push direction, last step
+    free_steps: int = 0  # consecutive steps without a pad touching the part
 
 
 class SimCell:
@@ -250,10 +252,14 @@ class SimCell:
         tcp = self.data.site_xpos[self._tcp]
         release = self.config.knock_out_release_distance
         in_fingers = self._grasp_contacts()
+        for p in self._pushes:
+            p.free_steps = 0 if (in_fingers.left or in_fingers.right) else p.free_steps + 1
+        # Out of the fingers: past the release distance, or no pad contact for a while (a part sliding
+        # through the pads loses contact for single steps).
         self._pushes = [
             p
             for p in self._pushes
-            if p.until > self.time and np.linalg.norm(self.data.xpos[p.body] - tcp) < release and (in_fingers.left or in_fingers.right)
+            if p.until > self.time and np.linalg.norm(self.data.xpos[p.body] - tcp) < release and p.free_steps < _POKE_FREE_STEPS
         ]
         for push in self._pushes:
             xfrc[push.body, :3] += self._poke(push)

@@ -20,6 +20,14 @@ SAME_WIDTH = 1 * MM  # dimensions within this count as equally good (square part
 def free_grasp_pose(component: np.ndarray, half: tuple[float, float, float], reference: np.ndarray) -> np.ndarray:
     """TCP pose (6,) grasping a box of half extents ``half`` at ``component`` (6,); among the symmetric
     options, the yaw closest to the tool pose ``reference`` (6,)."""
+    return free_grasp_candidates(component, half, reference)[0][0]
+
+
+def free_grasp_candidates(component: np.ndarray, half: tuple[float, float, float],
+                          reference: np.ndarray) -> list[tuple[np.ndarray, float]]:
+    """All tool-down grasps (TCP pose (6,), grasp width m) of a box of half extents ``half`` lying at
+    ``component`` (6,), across each of its narrowest grippable horizontal dimensions and both tool
+    yaws, best first: the yaw closest to the tool pose ``reference`` (6,)."""
     rot = P.rotvec_to_matrix(component[3:6])  # (3, 3), columns: the box axes in the base frame
     half_arr = np.asarray(half, dtype=float)
     up = int(np.argmax(np.abs(rot[2])))
@@ -30,17 +38,19 @@ def free_grasp_pose(component: np.ndarray, half: tuple[float, float, float], ref
     axes = [i for i in sides if 2 * (half_arr[i] - narrowest) <= SAME_WIDTH]
     ref_y = P.rotvec_to_matrix(reference[3:6])[:, 1]
     ref_yaw = np.arctan2(ref_y[0], -ref_y[1])
-    best = None
+    options = []
     for i in axes:
         a = rot[:, i]
         base_yaw = np.arctan2(a[0], -a[1])  # tool y (closing axis) along the box axis
         for yaw in (base_yaw, base_yaw + np.pi):
-            err = abs(np.angle(np.exp(1j * (yaw - ref_yaw))))
-            if best is None or err < best[0]:
-                best = (err, yaw, 2 * half_arr[i])
-    _, yaw, width = best
+            options.append((abs(np.angle(np.exp(1j * (yaw - ref_yaw)))), float(yaw), 2 * half_arr[i]))
+    options.sort(key=lambda o: o[0])
     extent = float(np.abs(rot[2]) @ half_arr)  # half height of the box along base z
     bottom, top = component[2] - extent, component[2] + extent
     tip_z = max(bottom + TIP_CLEARANCE, top - MAX_TIP_DEPTH)
-    tcp_z = tip_z + fingertip_below_tcp(width)
-    return frames.tool_down(frames.fixture_pose(component[0], component[1], 0.0, float(yaw)), [0.0, 0.0, tcp_z])
+    out = []
+    for _, yaw, width in options:
+        tcp_z = tip_z + fingertip_below_tcp(width)
+        pose = frames.tool_down(frames.fixture_pose(component[0], component[1], 0.0, yaw), [0.0, 0.0, tcp_z])
+        out.append((pose, float(width)))
+    return out
