@@ -1,0 +1,186 @@
+"""The paper's datasets from raw recordings (DESIGN.md section 7), as pure functions over episodes.
+
+- planner: each approach segment + the stop action;
+- corrector: each correction segment, and each skill pick-and-lift (the skill's pick and lift path
+  segments), + the stop action;
+- e2e: full episodes, no stop frames.
+Each at the recording rate (30 Hz) and downsampled (10 Hz). The stop action: three consecutive frames
+repeating the segment's last observation, with zero delta motion and gripper STOP_TOKEN. Downsampling
+keeps every ``factor``-th frame and re-accumulates its action over the skipped frames.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from geometry import pose as P
+from schemas.messages import STOP_TOKEN
+
+from .episode import PHASES, SEGMENTS, Episode, list_episodes, read_episode, remove_stale_temporaries, write_episode
+from .errors import DataError
+
+STOP_FRAMES = 3
+KINDS = ("planner", "corrector", "e2e")
+STATE_KEYS = ("tcp", "gripper_width")  # observation.state = [x, y, z, rx, ry, rz, gripper_width]
+
+
+def runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Maximal runs [start, end) where the boolean mask (N,) is true."""
+    m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
+    edges = np.flatnonzero(m[1:] != m[:-1])
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+
+
+def phase_segments(episode: Episode, phase: str) -> list[tuple[int, int]]:
+    return runs(episode.frames["phase"] == PHASES.index(phase))
+
+
+def pick_and_lift_segments(episode: Episode) -> list[tuple[int, int]]:
+    """The skill phase's pick and lift path segments (one run each time the skill extracts)."""
+    f = episode.frames
+    skill = f["phase"] == PHASES.index("skill")
+    picking = np.isin(f["segment"], [SEGMENTS.index("pick"), SEGMENTS.index("lift")])
+    return runs(skill & picking)
+
+
+def with_stop(episode: Episode, n: int = STOP_FRAMES) -> Episode:
+    """Append ``n`` stop frames: the last frame's observation, zero delta, gripper STOP_TOKEN."""
+    if len(episode) == 0:
+        raise DataError("cannot append stop frames to an empty segment")
+    last = len(episode) - 1
+    out = episode.select(np.concatenate([np.arange(len(episode)), np.full(n, last)]))
+    period = 1.0 / float(episode.meta.get("fps", 30.0))
+    out.frames["t"][-n:] = episode.frames["t"][last] + period * np.arange(1, n + 1)
+    out.frames["action"][-n:] = 0.0
+    out.frames["action"][-n:, 6] = STOP_TOKEN
+    out.frames["is_stop"] = np.concatenate([np.zeros(len(episode), bool), np.ones(n, bool)])
+    return out
+
+
+def downsample(episode: Episode, factor: int) -> Episode:
+    """Keep frames 0, factor, 2 factor, ...; the action of kept frame k becomes the delta from its TCP to
+    the target of the last frame of its window [k, k + factor) (the target of an action is
+    ``apply_delta(tcp, action)``), with that frame's gripper command. Actions thus stay consistent:
+    when the TCP follows each target exactly, it is the composition of the window's deltas."""
+    if factor < 1:
+        raise DataError(f"downsampling factor {factor} < 1")
+    f = episode.frames
+    n = len(episode)
+    keep = np.arange(0, n, factor)
+    out = episode.select(keep)
+    action = np.zeros((len(keep), 7))
+    for i, k in enumerate(keep):
+        last = min(k + factor, n) - 1
+        target = P.apply_delta(f["tcp"][last], f["action"][last, :6])
+        action[i, :6] = P.delta_between(f["tcp"][k], target)
+        action[i, 6] = f["action"][last, 6]
+    out.frames["action"] = action
+    out.meta["fps"] = float(episode.meta.get("fps", 30.0)) / factor
+    return out
+
+
+def state_vector(episode: Episode) -> np.ndarray:
+    """(N, 7) float32: TCP pose and measured gripper width."""
+    f = episode.frames
+    return np.column_stack([f["tcp"], f["gripper_width"]]).astype(np.float32)
+
+
+def _moments(x: np.ndarray) -> dict:
+    if len(x) == 0:
+        return {"mean": [], "std": [], "min": [], "max": [], "count": 0}
+    return {"mean": x.mean(0).tolist(), "std": x.std(0).tolist(), "min": x.min(0).tolist(),
+            "max": x.max(0).tolist(), "count": int(len(x))}
+
+
+def statistics(episodes: list[Episode]) -> dict:
+    """Per-dimension mean/std/min/max of observation.state and action. The gripper dimension of the
+    action is computed over non-stop frames only (``action_gripper_excludes_stop``)."""
+    states = np.concatenate([state_vector(e) for e in episodes]) if episodes else np.zeros((0, 7))
+    actions = np.concatenate([e.frames["action"] for e in episodes]) if episodes else np.zeros((0, 7))
+    stats = {"observation.state": _moments(states), "action": _moments(actions)}
+    moving = actions[actions[:, 6] != STOP_TOKEN]
+    if len(moving):
+        g = _moments(moving[:, 6:7])
+        for key in ("mean", "std", "min", "max"):
+            stats["action"][key][6] = g[key][0]
+    stats["action_gripper_excludes_stop"] = True
+    stats["stop_token"] = STOP_TOKEN
+    stats["stop_frames"] = int(np.sum(actions[:, 6] == STOP_TOKEN))
+    return stats
+
+
+def dataset_episodes(kind: str, raw: Episode) -> list[Episode]:
+    """The dataset episodes of one raw episode (before downsampling; stop frames added here)."""
+    if kind == "planner":
+        parts = [(s, "approach") for s in phase_segments(raw, "approach")]
+    elif kind == "corrector":
+        parts = [(s, "correction") for s in phase_segments(raw, "correction")]
+        parts += [(s, "pick_and_lift") for s in pick_and_lift_segments(raw)]
+    elif kind == "e2e":
+        return [raw.select(np.arange(len(raw)))]
+    else:
+        raise DataError(f"unknown dataset kind {kind!r}; have {KINDS}")
+    out = []
+    for (a, b), source in parts:
+        seg = raw.select(np.arange(a, b))
+        seg.meta["segment_source"] = source
+        seg.meta["segment_frames"] = [a, b]
+        out.append(seg)
+    return out
+
+
+@dataclass(frozen=True)
+class BuiltDataset:
+    name: str
+    path: Path
+    episodes: int
+    frames: int
+
+
+def build_datasets(raw_dirs: list[Path], out: Path, rates: tuple[int, ...] = (30, 10),
+                   kinds: tuple[str, ...] = KINDS) -> list[BuiltDataset]:
+    """Write ``out/<kind>_<hz>hz/`` (episodes + info.json + stats.json) for every kind and rate."""
+    raws = [(d, i, p) for d in map(Path, raw_dirs) for i, p in list_episodes(d)]
+    if not raws:
+        raise DataError(f"no recorded episodes in {[str(d) for d in raw_dirs]}")
+    built = []
+    for kind in kinds:
+        for hz in rates:
+            built.append(_build_one(kind, hz, raws, Path(out) / f"{kind}_{hz}hz"))
+    return built
+
+
+def _build_one(kind: str, hz: int, raws, dest: Path) -> BuiltDataset:
+    dest.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(dest)
+    for _, old in list_episodes(dest):
+
+
+        shutil.rmtree(old)
+    index, written, frames = 0, [], 0
+    for raw_dir, raw_index, path in raws:
+        raw = read_episode(path)
+        fps = float(raw.meta["fps"])
+        factor = int(round(fps / hz))
+        if factor < 1 or abs(fps / factor - hz) > 1e-6:
+            raise DataError(f"{path}: {fps} Hz recording cannot be downsampled to {hz} Hz")
+        for ep in dataset_episodes(kind, raw):
+            ep = downsample(ep, factor) if factor > 1 else ep
+            if kind != "e2e":
+                ep = with_stop(ep)
+            ep.meta.update({"dataset": kind, "source": str(path), "source_index": raw_index, "fps": float(hz)})
+            write_episode(dest, index, ep)
+            written.append(Episode(ep.frames, {}, ep.meta))
+            frames += len(ep)
+            index += 1
+    info = {"kind": kind, "fps": hz, "episodes": index, "frames": frames, "stop_frames": STOP_FRAMES if kind != "e2e" else 0,
+            "state": ["x", "y", "z", "rx", "ry", "rz", "gripper_width"],
+            "action": ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]}
+    (dest / "info.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")
+    (dest / "stats.json").write_text(json.dumps(statistics(written), indent=2) + "\n", encoding="utf-8")
+    return BuiltDataset(dest.name, dest, index, frames)
