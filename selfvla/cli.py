@@ -78,6 +78,51 @@ def _cmd_sim_snapshot(args) -> int:
     return 0
 
 
+def _cmd_record(args) -> int:
+    from vla.data.cli import record
+
+    print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed)))
+    return 0
+
+
+def _cmd_dataset_build(args) -> int:
+    from vla.data.cli import build
+
+    print(json.dumps(build(args.raw, args.out, args.hz), indent=2))
+    return 0
+
+
+def _cmd_dataset_export(args) -> int:
+    from vla.data.cli import export
+
+    print(json.dumps(export(args.data, args.format, args.out), indent=2))
+    return 0
+
+
+def _add_data_commands(sub) -> None:
+    rec = sub.add_parser("record", help="record scripted demonstrations in the simulated cell (30 Hz, both cameras)")
+    rec.add_argument("--task", choices=["cpu", "ram"], required=True)
+    rec.add_argument("--episodes", type=int, required=True, help="episodes 0..N-1 (existing ones are kept)")
+    rec.add_argument("--out", required=True, help="recording directory (rerun to resume)")
+    rec.add_argument("--placements", choices=["paper8", "random"], default="paper8",
+                     help="paper8: the 8 fixed placements; random: the training distribution (never test)")
+    rec.add_argument("--failure-share", type=float, default=0.2, help="share of episodes with an induced grasp failure")
+    rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--resume", action="store_true", help="continue an interrupted run (also the default)")
+    rec.set_defaults(fn=_cmd_record)
+    ds = sub.add_parser("dataset", help="build and export datasets").add_subparsers(dest="dataset_cmd", required=True)
+    b = ds.add_parser("build", help="planner / corrector / e2e datasets at 30 and 10 Hz from recordings")
+    b.add_argument("--raw", nargs="+", required=True, help="one or more recording directories")
+    b.add_argument("--out", required=True)
+    b.add_argument("--hz", type=int, nargs="+", choices=[30, 10], help="rates to build (default both)")
+    b.set_defaults(fn=_cmd_dataset_build)
+    e = ds.add_parser("export", help="export a built dataset to the LeRobot format")
+    e.add_argument("--data", required=True, help="a built dataset directory, e.g. OUT/planner_30hz")
+    e.add_argument("--format", choices=["lerobot-v2.1", "lerobot-v3.0"], required=True)
+    e.add_argument("--out", required=True)
+    e.set_defaults(fn=_cmd_dataset_export)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from selfvla import ctl
 
@@ -131,6 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
     snap.add_argument("--seed", type=int, default=0)
     snap.add_argument("--out", required=True)
     snap.set_defaults(fn=_cmd_sim_snapshot)
+    _add_data_commands(sub)
     return parser
 
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from .build import state_vector, statistics
-from .episode import CAMERAS, PHASES, Episode, decode_jpeg, list_episodes, read_episode
+from .episode import CAMERAS, Episode, decode_jpeg, list_episodes, read_episode
 from .errors import DataError
 
 FORMATS = ("lerobot-v2.1", "lerobot-v3.0")
@@ -244,6 +244,9 @@ def _export_v30(data_dir, found, out, fps, width, height, codec) -> dict:
     s = statistics(frames_only)
     stats = {k: {m: s[k][m] for m in ("min", "max", "mean", "std")} | {"count": [s[k]["count"]]}
              for k in ("observation.state", "action")}
+    phases = np.concatenate([e.frames["phase"] for e in frames_only]).astype(float)
+    stats["phase_index"] = {"min": [float(phases.min())], "max": [float(phases.max())], "mean": [float(phases.mean())],
+                            "std": [float(phases.std())], "count": [int(len(phases))]}
     _write_json(out / "meta/stats.json", stats)
     info = _info("v3.0", len(found), index, len(tasks), fps, width, height, codec,
                  "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
@@ -260,6 +263,3 @@ def _jsonl(path: Path, rows: list[dict]) -> None:
 def _write_json(path: Path, obj: dict) -> None:
     path.write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
 
-
-def phase_names() -> list[str]:
-    return list(PHASES)

@@ -1,0 +1,94 @@
+"""Record a tiny demonstration, build the datasets, export both LeRobot formats and check them with
+the independent reader lerobot-doctor (installed into .cache/lerobot-doctor-venv on first use)."""
+
+import json
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from vla.data.build import STOP_FRAMES
+from vla.data.cli import build, export, record
+from vla.data.episode import PHASES, list_episodes, read_episode
+from vla.data.recorder import RecordConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+DOCTOR_VENV = ROOT / ".cache" / "lerobot-doctor-venv"
+# Tiny settings: small images, the episode cut after 5 s of robot time (approach + start of the skill).
+# The limits override: the skill library's 2 m/s^2 waypoints exceed the bridge's default 1.5 m/s^2.
+TINY = RecordConfig(image_width=64, image_height=64, max_time_s=5.0, limits={"max_linear_accel": 2.0})
+
+
+def doctor() -> Path | None:
+    exe = DOCTOR_VENV / "bin" / "lerobot-doctor"
+    if not exe.exists():
+        try:
+            venv.create(DOCTOR_VENV, with_pip=True)
+            subprocess.run([str(DOCTOR_VENV / "bin" / "pip"), "install", "-q", "lerobot-doctor"], check=True,
+                           timeout=600, capture_output=True)
+        except (subprocess.SubprocessError, OSError):
+            return None
+    return exe if exe.exists() else None
+
+
+@pytest.fixture(scope="module")
+def pipeline(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("data")
+    summary = record("cpu", 1, tmp / "raw", config=TINY, progress=False)
+    built = build([str(tmp / "raw")], str(tmp / "ds"))
+    return tmp, summary, built
+
+
+def test_recording_is_resumable_and_labelled(pipeline):
+    tmp, summary, _ = pipeline
+    assert summary["recorded"] == 1
+    again = record("cpu", 1, tmp / "raw", config=TINY, progress=False)
+    assert again["recorded"] == 0 and again["skipped"] == 1
+    ((_, path),) = list_episodes(tmp / "raw")
+    ep = read_episode(path)
+    assert ep.meta["fps"] == 30.0 and ep.meta["frames"] == len(ep) > 100
+    assert ep.frames["phase"][0] == PHASES.index("approach")
+    assert set(np.unique(ep.frames["phase"])) >= {PHASES.index("approach"), PHASES.index("skill")}
+    dt = np.diff(ep.frames["t"])  # 30 Hz on the 2 ms physics grid: 32 or 34 ms, 1/30 s on average
+    assert np.all(np.abs(dt - 1 / 30.0) <= 0.002 + 1e-9) and abs(dt.mean() - 1 / 30.0) < 1e-3
+    assert len(ep.images["wrist"]) == len(ep.images["side"]) == len(ep)
+    assert np.all((ep.frames["action"][:, 6] >= 0) & (ep.frames["action"][:, 6] <= 1))
+
+
+def test_built_datasets(pipeline):
+    tmp, summary, built = pipeline
+    raw = read_episode(list_episodes(tmp / "raw")[0][1], images=False)
+    approach = raw.meta["phase_counts"]["approach"]
+    assert built["e2e_30hz"]["frames"] == len(raw)
+    assert built["planner_30hz"]["frames"] == approach + STOP_FRAMES
+    assert built["planner_10hz"]["frames"] == -(-approach // 3) + STOP_FRAMES
+    assert built["e2e_10hz"]["frames"] == -(-len(raw) // 3)
+    stats = json.loads((tmp / "ds" / "planner_30hz" / "stats.json").read_text())
+    assert stats["action_gripper_excludes_stop"] and stats["action"]["max"][6] <= 1.0
+
+
+@pytest.mark.parametrize("fmt", ["lerobot-v2.1", "lerobot-v3.0"])
+def test_export_passes_lerobot_doctor(pipeline, fmt):
+    tmp, _, built = pipeline
+    out = tmp / fmt
+    summary = export(str(tmp / "ds" / "e2e_30hz"), fmt, str(out))
+    info = json.loads((out / "meta" / "info.json").read_text())
+    assert info["fps"] == 30 and info["total_frames"] == built["e2e_30hz"]["frames"]
+    assert {"observation.images.wrist", "observation.images.side", "observation.state", "action"} <= set(info["features"])
+    data = pq.read_table(sorted((out / "data").rglob("*.parquet"))[0])
+    raw = read_episode(list_episodes(tmp / "raw")[0][1], images=False)
+    assert np.array_equal(np.asarray(data.column("phase_index")), raw.frames["phase"])
+    exe = doctor()
+    if exe is None:
+        pytest.skip("lerobot-doctor could not be installed (no package index reachable)")
+    run = subprocess.run([str(exe), "check", str(out), "--json"], capture_output=True, text=True, timeout=120)
+    report = json.loads(run.stdout)
+    assert report["total_frames"] == summary["frames"] and report["fps"] == 30
+    failed = [c["name"] for c in report["checks"] if c["severity"] == "FAIL"]
+    assert not failed, failed
+    assert next(c for c in report["checks"] if c["name"].startswith("Metadata"))["severity"] == "PASS"
+    assert next(c for c in report["checks"] if c["name"].startswith("Video"))["severity"] == "PASS"
