@@ -12,7 +12,7 @@ from tqdm import tqdm
 from schemas.messages import Mode, ModeAnnouncement, PathCommand, PathWaypoint
 from services.robot_bridge.core import BridgeCore, CoreConfig
 from services.robot_bridge.motion import MotionLimits
-from services.robot_bridge.service import _reset_sim
+from services.robot_bridge.service import reset_sim
 
 
 def _core(task: str, seed: int, obs_hz: float):
@@ -20,7 +20,7 @@ def _core(task: str, seed: int, obs_hz: float):
     from services.robot_bridge.sim.config import SimConfig
 
     sim = SimCell(SimConfig())
-    _reset_sim(sim, task, "test", seed)
+    reset_sim(sim, task, "test", seed)
     core = BridgeCore(CoreConfig(obs_hz=obs_hz), sim, MotionLimits())
     core.update_mode(ModeAnnouncement(mode=Mode.SKILL, epoch=1, controller="skills", t=0.0))
     return sim, core

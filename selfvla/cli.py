@@ -144,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the main job: bring the cell up, run one episode, bring it down")
     demo.add_argument("--task", choices=["cpu", "ram"], default="cpu")
     demo.add_argument("--mode", choices=["selfvla", "e2e"], default="selfvla")
-    demo.add_argument("--planner", choices=["scripted", "torch"], default="scripted",
+    demo.add_argument("--planner", choices=["scripted"], default="scripted",
                       help="policy backend of the planner and the corrector")
     demo.add_argument("--seed", type=int, default=0, help="placement seed")
     demo.add_argument("--split", choices=["paper8", "train", "test"], default="test",

@@ -12,14 +12,15 @@ from typing import Any, Literal
 from pydantic import Field
 
 from schemas.messages import GroundTruth, ModeAnnouncement, Observation, ServoChunk, StopTokenEvent
+from schemas.errors import ConfigError
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from vla.runtime import ChunkRunner, RuntimeConfig
 
 
 class PolicyServiceConfig(Frozen):
-    # Policy backend: scripted (privileged, simulation only) or torch (the project's compact VLA).
-    backend: Literal["scripted", "torch"] = "scripted"
+    # Policy backend: scripted (privileged, simulation only); learned backends plug in here.
+    backend: Literal["scripted"] = "scripted"
     runtime: RuntimeConfig = RuntimeConfig()
     # Settings of the scripted backend (fields of vla.backends.scripted.ScriptedConfig).
     scripted: dict[str, Any] = Field(default_factory=dict)
@@ -31,7 +32,7 @@ def make_backend(role: str, config: PolicyServiceConfig):
 
         cfg = ScriptedConfig(step_dt=1.0 / config.runtime.rate_hz, **config.scripted)
         return ScriptedCorrector(cfg) if role == "corrector" else ScriptedPlanner(cfg)
-    raise NotImplementedError(f"policy backend {config.backend!r} is not available yet")
+    raise ConfigError(f"policy backend {config.backend!r} is not available")
 
 
 class PolicyService(Service):
@@ -78,7 +79,7 @@ class PolicyService(Service):
 
     def tick(self, now: float) -> None:
         obs = self._obs
-        if not self.in_control or obs is None or obs.seq == self._answered_seq or not self.runner.due(obs.t):
+        if not self.in_control or obs is None or obs.seq == self._answered_seq or not self.runner.due(obs):
             return
         self._answered_seq = obs.seq
         decision = self.runner.act(obs)

@@ -45,8 +45,11 @@ class ChunkRunner:
         self.backend.reset(task, instruction)
         self._next_t, self.stopped = now_t, False
 
-    def due(self, obs_t: float) -> bool:
-        return not self.stopped and obs_t + 1e-6 >= self._next_t
+    def due(self, obs: Observation) -> bool:
+        """Re-infer once the executed part of the last chunk has run out, or the arm already rests."""
+        if self.stopped:
+            return False
+        return obs.t + 1e-6 >= self._next_t or obs.state.motion == "idle"
 
     def act(self, obs: Observation) -> Decision:
         chunk = np.asarray(self.backend.infer(obs), dtype=float).reshape(-1, 7)

@@ -18,6 +18,7 @@ import numpy as np
 from pydantic import Field
 
 from schemas import codec
+from schemas.errors import ConfigError
 from schemas.messages import (CameraImage, ControlReply, DropMonitorCommand, GripperCommand, GroundTruth,
                               ModeAnnouncement, Observation, PathCommand, Perturbation, ServoChunk, SimReset,
                               StopCommand, CommandRejected)
@@ -72,10 +73,10 @@ class BridgeService(Service):
         self.config = cell.section(self.name, BridgeConfig)
         self.sim = None
         if self.config.backend == "sim":
-            self.sim = _make_sim(self.config)
+            self.sim = make_sim(self.config)
             robot = self.sim
         else:
-            raise NotImplementedError("the ur backend (ur_rtde + Robotiq socket) is not built yet")
+            raise ConfigError("robot_bridge.backend 'ur' (ur_rtde + Robotiq socket) is not built yet: use 'sim'")
         self.core = BridgeCore(self.config.core, robot, MotionLimits(**self.config.limits))
         self.accepted = 0
         self._obs_seq = 0
@@ -150,7 +151,7 @@ class BridgeService(Service):
     def _on_reset(self, request: SimReset) -> ControlReply:
         if self.core.moving:
             return ControlReply(ok=False, message="the arm is moving: stop it before a reset")
-        _reset_sim(self.sim, request.task, request.split, request.seed)
+        reset_sim(self.sim, request.task, request.split, request.seed)
         self.core.reset_robot()
         self._realign_clock()
         return ControlReply(ok=True, message=f"reset to {request.task} {request.split} seed {request.seed}")
@@ -266,16 +267,16 @@ def _jpeg(camera: str, rgb: np.ndarray, quality: int) -> CameraImage:
     return CameraImage(camera=camera, width=rgb.shape[1], height=rgb.shape[0], jpeg=buf.tobytes())
 
 
-def _make_sim(config: BridgeConfig):
+def make_sim(config: BridgeConfig):
     from services.robot_bridge.sim.cell import SimCell
     from services.robot_bridge.sim.config import SimConfig
 
     sim = SimCell(SimConfig(**config.sim))
-    _reset_sim(sim, config.task, config.split, config.seed)
+    reset_sim(sim, config.task, config.split, config.seed)
     return sim
 
 
-def _reset_sim(sim, task: str, split: str, seed: int) -> None:
+def reset_sim(sim, task: str, split: str, seed: int) -> None:
     from services.robot_bridge.sim import placements
 
     placement = placements.paper8()[seed % 8] if split == "paper8" else placements.sample(split, seed)

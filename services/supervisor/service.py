@@ -122,7 +122,7 @@ class SupervisorService(Service):
         if self.machine.mode not in CAN_RUN:  # checked before the simulation reset disturbs anything
             hint = ": reset first" if self.machine.mode is Mode.ESTOP else ""
             return self._reply(False, f"cannot run in mode {self.machine.mode.value}{hint}")
-        if self.cell.profile == "sim" and not self._reset_sim(request):
+        if self.cell.profile == "sim" and not self._reset_simulation(request):
             return self._reply(False, f"simulation reset failed: {self.counters.last_error}")
         instruction = str(request.options.get("instruction") or self.machine.config.instruction_for(request.task))
         self.truth_log, self._instruction, self._task = TruthLog(), instruction, request.task
@@ -130,7 +130,7 @@ class SupervisorService(Service):
         self._perform(transition)
         return self._reply(transition.ok, transition.message)
 
-    def _reset_sim(self, request: ControlRequest) -> bool:
+    def _reset_simulation(self, request: ControlRequest) -> bool:
         split = str(request.options.get("split", self.config.sim_split))
         reply = self.request(self.keys.sim_reset, SimReset(task=request.task, split=split, seed=request.seed or 0),
                              ControlReply)

@@ -13,7 +13,7 @@ class MotionLimits:
     """Bounds every setpoint stream obeys. Linear quantities are norms of the TCP's base-frame vectors."""
 
     max_linear_speed: float = 0.25  # m/s, cap on any waypoint speed and on servo tracking speed
-    max_linear_accel: float = 1.5  # m/s^2, cap on any waypoint accel and on servo tracking accel
+    max_linear_accel: float = 3.0  # m/s^2, cap on any waypoint accel and on servo tracking accel
     max_linear_jerk: float = 15.0  # m/s^3, jerk of the path parameter and of servo tracking
     max_angular_speed: float = 1.0  # rad/s, servo tracking cap on |omega|
     max_angular_accel: float = 6.0  # rad/s^2, servo tracking and blend-corner cap
