@@ -56,6 +56,8 @@ class ScriptedConfig(Frozen):
     empty_width: float = 0.002
     # Missed regrasps retried from 'open' before the stop token is emitted regardless.
     max_regrasps: int = 2
+    # Inferences to wait at the top for the gripper to report the object before a regrasp.
+    detect_wait_steps: int = 5
     # A truth sample older than this (s) than the observation is not used for the grasp check.
     truth_max_age: float = 0.15
     seed: int = 0
@@ -130,6 +132,7 @@ class ScriptedCorrector:
     def reset(self, task: str, instruction: str) -> None:
         self._stage, self._hold, self._grasp = "open", 0, None
         self._regrasps = 0
+        self._check = 0  # inferences waited at the top for the gripper to report the object
         self._last_width: float | None = None
         self._previous: GroundTruth | None = None  # the truth sample before self.truth
         self._rest = 0  # consecutive truth samples with the component (nearly) still
@@ -223,11 +226,16 @@ class ScriptedCorrector:
             return self._hold_still(1.0)  # judge the grasp on a fresh sample
         if self._holds(obs) or self._regrasps >= c.max_regrasps:
             return self._stop()
+        if self._holds(obs, detected=False) and self._check < c.detect_wait_steps:
+            self._check += 1  # held but the fingers still move (a tilted part settling): wait
+            return self._hold_still(1.0)
         self._regrasps += 1  # missed: open and try again where it lies now
-        self._stage, self._grasp = "open", None
+        self._stage, self._grasp, self._check = "open", None, 0
         return self._hold_still(0.0)
 
-    def _holds(self, obs) -> bool:
-        """Privileged check (both pads on the lifted component), and the hand did not close on nothing."""
+    def _holds(self, obs, detected: bool = True) -> bool:
+        """Privileged check (both pads on the lifted component), the hand did not close on nothing, and
+        (``detected``) the gripper reports the object (stalled on it): what the drop monitor watches."""
         held = self.truth.flags.get("component_held", True)
-        return bool(held and obs.state.gripper_width > self.config.empty_width)
+        return bool(held and obs.state.gripper_width > self.config.empty_width
+                    and (obs.state.object_detected or not detected))

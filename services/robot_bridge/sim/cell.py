@@ -31,8 +31,10 @@ from .scene import (
     TCP_SITE,
     WRIST_CAMERA,
     build_spec,
+    fingertip_below_tcp,
 )
 from .tasks.base import GraspContacts, Task
+from .tasks.grasp import free_grasp_candidates
 from .tasks.cpu import CpuTask
 from .tasks.ram import RamTask
 
@@ -45,6 +47,16 @@ HOME_TCP = frames.tool_down(frames.fixture_pose(0.10, -0.45, 0.0, 0.0), [0.0, 0.
 HOME_JOINT_SPEED = 0.8  # rad/s, largest joint speed of home()
 SETTLE_TIME = 0.3  # s of physics after reset so contacts settle before anything moves
 _STALL_SPEED = 0.05  # rad/s of the gripper driver joint: slower counts as stalled
+# Finger footprint of the open 2F-85 for the regrasp clearance check (m): pads' inner faces this far
+# from the TCP when open, the fingers extend this much beyond them and this far along the tool x axis.
+_FINGER_OPEN_HALF = 0.0425
+_FINGER_OUTSIDE = 0.010
+_FINGER_HALF_WIDTH = 0.011
+_FINGER_CLEARANCE = 0.0005  # an obstacle this far below the closed fingertips still counts as clear
+_FINGER_RAY_START = 0.06  # rays start this far above the grasp TCP (the descent's via point)
+_RAY_MAX_HITS = 16
+_PAD_OVERHANG = 0.002  # a pad may overhang the part's end by this much (m)
+_GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried in order
 _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
@@ -203,7 +215,70 @@ class SimCell:
         scripted corrector's regrasp). In its seat: the reference skill's pick pose."""
         if self._placement is None:
             raise SimError("reset() first")
-        return self._task.grasp_pose(self.data)
+        pose = self._task.grasp_pose(self.data)
+        if not self._task.out_of_seat(self.data):
+            return pose
+        return self._clear_free_grasp(pose)
+
+    def _clear_free_grasp(self, best: np.ndarray) -> np.ndarray:
+        """Among the free grasps of the (single-box) component, the first whose open fingers reach their
+        depth without landing on something (the opened bracket, the lever, a wall); ``best`` if none."""
+        comp = self._task.component_geoms
+        if len(comp) != 1:
+            return best
+        geom = next(iter(comp))
+        if self.model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_BOX:
+            return best
+        body = self.model.geom_bodyid[geom]
+        pose = np.concatenate([self.data.xpos[body], P.matrix_to_rotvec(self.data.xmat[body].reshape(3, 3))])
+        half = np.asarray(self.model.geom_size[geom], dtype=float)
+        box = self.data.xmat[body].reshape(3, 3)
+        for candidate, width in free_grasp_candidates(pose, tuple(half), best):
+            tool_x = P.rotvec_to_matrix(candidate[3:6])[:, 0]
+            length = float(np.abs(box.T @ tool_x) @ half)  # half length of the part under the pads
+            room = max(length - _FINGER_HALF_WIDTH + _PAD_OVERHANG, 0.0)
+            for shift in _GRASP_SHIFTS:  # off-centre along the pads, as far as the pads stay on the part
+                if abs(shift) > room:
+                    continue
+                shifted = candidate.copy()
+                shifted[:3] += tool_x * shift
+                if self._fingers_clear(shifted, width, body):
+                    return shifted
+        return best
+
+    def _fingers_clear(self, pose: np.ndarray, width: float, component_body: int) -> bool:
+        """Rays down the open fingers' footprint, outside the part: nothing (but the robot and the part)
+        above the closed fingertips' height."""
+        rot = P.rotvec_to_matrix(pose[3:6])
+        tip_z = pose[2] - fingertip_below_tcp(width) + _FINGER_CLEARANCE
+        start_z = pose[2] + _FINGER_RAY_START
+        for side in (-1.0, 1.0):
+            for across in np.linspace(width / 2 + 0.002, _FINGER_OPEN_HALF + _FINGER_OUTSIDE, 4):
+                for along in (-_FINGER_HALF_WIDTH, 0.0, _FINGER_HALF_WIDTH):
+                    xy = pose[:3] + rot[:, 1] * side * across + rot[:, 0] * along
+                    if self._ray_obstacle_z(np.array([xy[0], xy[1], start_z]), component_body) > tip_z:
+                        return False
+        return True
+
+    def _ray_obstacle_z(self, start: np.ndarray, component_body: int) -> float:
+        """Height of the first colliding geom straight below ``start`` that is neither the robot nor the
+        component (-inf if none)."""
+        m, d = self.model, self.data
+        robot_root = m.body_rootid[m.site_bodyid[self._tcp]]
+        down = np.array([0.0, 0.0, -1.0])
+        point = start.copy()
+        hit = np.zeros(1, dtype=np.int32)
+        for _ in range(_RAY_MAX_HITS):
+            dist = mujoco.mj_ray(m, d, point, down, None, 1, -1, hit)
+            if dist < 0:
+                return -np.inf
+            g = int(hit[0])
+            b = m.geom_bodyid[g]
+            colliding = m.geom_contype[g] != 0 or m.geom_conaffinity[g] != 0
+            if colliding and b != component_body and m.body_rootid[b] != robot_root:
+                return float(point[2] - dist)
+            point = point + down * (dist + 1e-4)
+        return -np.inf
 
     def _grasp_contacts(self) -> GraspContacts:
         comp = self._task.component_geoms
