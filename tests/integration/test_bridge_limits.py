@@ -3,7 +3,6 @@ and never runs ahead of the wall clock in real-time pacing."""
 
 import time
 
-import numpy as np
 import pytest
 import zenoh
 
@@ -15,7 +14,7 @@ from services.robot_bridge.motion import MotionState
 from services.robot_bridge.service import BridgeService
 
 from .conftest import start_all, wait_until
-from .test_episode_in_process import fast_cell
+from .episodes import fast_cell
 
 
 @pytest.fixture

@@ -1,12 +1,10 @@
-"""Both tasks driven through the robot bridge (its Zenoh edge, the ruckig executor, IK, MuJoCo): the
-scripted sequences computed from ground truth succeed from the pre-grasp pose on every training
-placement and on 20 held-out ones, fail physically from 10 mm off (3 mm across the slot for RAM), and
-a knocked-out component is reported by the drop monitor."""
+"""Drive the robot bridge over the bus the way the skill engine and the supervisor do: reset the
+simulated cell, take control, send paths computed from ground truth, watch progress, truth and drops."""
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
-import pytest
 import zenoh
 
 from geometry import pose as P
@@ -21,7 +19,7 @@ from services.robot_bridge.sim.tasks.cpu import CpuTask
 from services.robot_bridge.sim.tasks.ram import RamTask
 
 from .conftest import start_all
-from .test_episode_in_process import fast_cell
+from .episodes import fast_cell
 
 TASKS = {"cpu": CpuTask(), "ram": RamTask()}
 HELD_OUT = 20
@@ -129,38 +127,18 @@ def run_task(driver: BridgeDriver, task: str, split: str, seed: int, dx=0.0, dy=
     return driver.fresh_truth()
 
 
-@pytest.fixture(scope="module")
-def driver():
-    s = zenoh.open(in_process_config())
+@contextmanager
+def bridge_driver():
+    session = zenoh.open(in_process_config())
     cell = fast_cell()
-    with start_all(s, cell, (BridgeService,)):
-        yield BridgeDriver(s, cell)
-    s.close()
+    try:
+        with start_all(session, cell, (BridgeService,)):
+            yield BridgeDriver(session, cell)
+    finally:
+        session.close()
 
 
-@pytest.mark.parametrize("task", ["cpu", "ram"])
-@pytest.mark.parametrize("index", range(8))
-def test_training_placements_succeed(driver, task, index):
-    truth = run_task(driver, task, "paper8", index)
-    assert truth.flags["component_placed"], truth.flags
-
-
-@pytest.mark.parametrize("task", ["cpu", "ram"])
-@pytest.mark.parametrize("seed", range(HELD_OUT))
-def test_held_out_placements_succeed(driver, task, seed):
-    truth = run_task(driver, task, "test", 1000 + seed)
-    assert truth.flags["component_placed"], truth.flags
-
-
-@pytest.mark.parametrize("task,dx,dy", [("cpu", 0.010, 0.0), ("cpu", 0.0, 0.010), ("ram", 0.010, 0.0),
-                                        ("ram", 0.0, 0.003)])
-def test_offset_start_fails_physically(driver, task, dx, dy):
-    truth = run_task(driver, task, "paper8", 2, dx, dy)
-    assert not truth.flags["component_placed"], truth.flags
-
-
-@pytest.mark.parametrize("task", ["cpu", "ram"])
-def test_knocked_out_component_is_reported_by_the_drop_monitor(driver, task):
+def knock_out_is_reported(driver: BridgeDriver, task: str) -> None:
     driver.reset(task, "paper8", 1)
     placement = placements.paper8()[1]
     start = np.asarray(driver.truth().pregrasp_pose)
