@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/selfvla demo
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile
+	$(BIN)/python -m pytest -q -n 2
 
 bench: $(STAMP)
 	$(BIN)/selfvla bench codec
