@@ -266,21 +266,21 @@ class CpuTask(Task):
         wps += [
             Waypoint(pose=at(arc_end[0], 0.0, arc_end[2] + 30 * MM), **MEDIUM),  # 14 retreat up
             Waypoint(pose=at(*PREGRASP), gripper=CPU_PRECLOSE, **MEDIUM),  # 15 above the CPU, pads pre-closed
-            Waypoint(pose=at(0.0, 0.0, CPU_GRASP_Z), **SLOW),  # 16 pads into the notches
-            Waypoint(pose=at(0.0, 0.0, CPU_GRASP_Z), gripper=1.0, **SLOW),  # 17 grasp
-            Waypoint(pose=at(0.0, 0.0, CPU_LIFT_Z), **SLOW),  # 18 lift out of the cavity: pick-up
-            Waypoint(pose=at(0.0, 0.0, TRANSIT_Z - BOARD_TOP_Z), **MEDIUM),  # 19 transit height
+            Waypoint(pose=at(0.0, 0.0, CPU_GRASP_Z), gripper=1.0, **SLOW),  # 16 pads into the notches, grasp
+            Waypoint(pose=at(0.0, 0.0, CPU_LIFT_Z), **SLOW),  # 17 lift out of the cavity: pick-up
+            Waypoint(pose=at(0.0, 0.0, TRANSIT_Z - BOARD_TOP_Z), **MEDIUM),  # 18 transit height
         ]
         above_tray = np.concatenate([[*TRAY.center, TRANSIT_Z], frames.tool_down_in_fixture([0, 0, 0])[3:]])
         in_tray = above_tray.copy()
         in_tray[2] = TRAY.floor_z + PLACE_TCP_ABOVE_FLOOR
         wps += [
-            Waypoint(pose=tuple(above_tray), **FAST),  # 20 above the tray (absolute)
-            Waypoint(pose=tuple(in_tray), **MEDIUM),  # 21 lower
-            Waypoint(pose=tuple(in_tray), gripper=0.0, **MEDIUM),  # 22 release
-            Waypoint(pose=tuple(above_tray), **MEDIUM),  # 23 retreat
+            Waypoint(pose=tuple(above_tray), **FAST),  # 19 above the tray (absolute)
+            Waypoint(pose=tuple(in_tray), **MEDIUM),  # 20 lower
+            Waypoint(pose=tuple(in_tray), gripper=0.0, **MEDIUM),  # 21 release
+            Waypoint(pose=tuple(above_tray), **MEDIUM),  # 22 retreat
         ]
-        return ReferenceSkill(waypoints=tuple(wps), pick_index=18, place_start=20)
+        # 23 waypoints, as the paper's CPU extraction skill.
+        return ReferenceSkill(waypoints=tuple(wps), pick_index=17, place_start=19)
 
 
 def _fin_arc() -> list[tuple[float, float, float]]:
