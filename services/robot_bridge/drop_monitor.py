@@ -22,16 +22,19 @@ class DropMonitorConfig:
     period: float = 0.02  # s, the configured update period (50 Hz)
     width_threshold: float = 0.003  # m, drop when the width falls this far below the held width
     empty_width: float = 0.001  # m, a width at or below this means the fingers closed on nothing
-    debounce: int = 1  # consecutive drop samples before reporting (1: latency within one period)
+    debounce: int = 1  # consecutive width/empty samples before reporting (1: latency within one period)
     use_object_flag: bool = True  # also report a drop when the object-detected flag is lost
+    # The flag alone is noisier (a held but off-centre part lets the fingers twitch when the arm
+    # accelerates): it must be lost this many samples in a row. A real slip closes the width at once.
+    object_flag_debounce: int = 3
 
     def __post_init__(self) -> None:
         for name in ("period", "width_threshold", "empty_width"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise DropMonitorError(f"{name} must be finite and positive, got {value!r}")
-        if self.debounce < 1:
-            raise DropMonitorError("debounce must be at least 1")
+        if self.debounce < 1 or self.object_flag_debounce < 1:
+            raise DropMonitorError("debounce counts must be at least 1")
 
 
 class DropReason(str, Enum):
@@ -90,7 +93,8 @@ class DropMonitor:
             return None
         reason = self._reason(width, object_detected)
         self._strikes = self._strikes + 1 if reason is not None else 0
-        if reason is None or self._strikes < self.config.debounce:
+        needed = self.config.object_flag_debounce if reason is DropReason.OBJECT_LOST else self.config.debounce
+        if reason is None or self._strikes < needed:
             return None
         self._fired = True
         return DropEvent(t, self._held, width, reason)

@@ -25,7 +25,8 @@ def test_empty_width_and_object_flag():
     m.arm(0.0035)
     assert feed(m, [0.0005])[0].reason is DropReason.EMPTY
     m.arm(0.040)
-    assert feed(m, [0.040, 0.040], [True, False])[1].reason is DropReason.OBJECT_LOST
+    events = feed(m, [0.040] * 4, [True, False, False, False])  # the flag alone: 3 samples in a row
+    assert events[1] is None and events[2] is None and events[3].reason is DropReason.OBJECT_LOST
 
 
 def test_arm_captures_last_width_and_rearm_fires_again():
@@ -64,3 +65,17 @@ def test_invalid_config_and_arming():
         DropMonitorConfig(debounce=0)
     with pytest.raises(ValueError):
         DropMonitor().arm()  # no width measured yet
+
+
+def test_object_flag_alone_needs_consecutive_samples_but_width_fires_at_once():
+    monitor = DropMonitor(DropMonitorConfig(object_flag_debounce=3))
+    monitor.arm(0.04)
+    assert monitor.update(0.00, 0.04, False) is None  # one twitch of the flag
+    assert monitor.update(0.02, 0.04, True) is None
+    assert monitor.update(0.04, 0.04, False) is None
+    assert monitor.update(0.06, 0.04, False) is None
+    event = monitor.update(0.08, 0.04, False)
+    assert event is not None and event.reason is DropReason.OBJECT_LOST
+    width_monitor = DropMonitor(DropMonitorConfig(object_flag_debounce=3))
+    width_monitor.arm(0.04)
+    assert width_monitor.update(0.0, 0.02, False).reason is DropReason.WIDTH
