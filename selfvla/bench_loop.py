@@ -11,7 +11,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zenoh
 from tqdm import tqdm
 
 from schemas import codec
@@ -23,25 +22,31 @@ from services.common.config import default_config_path, load_config, write_deriv
 
 
 class _Clock:
-    """Wall-clock arrival of the first message of each kind after its trigger."""
+    """Wall-clock arrival of each message of interest. This is a measuring tool, not a service: its
+    callbacks only stamp and append (no blocking work), so the stamps are arrival times."""
 
     def __init__(self, session, keys):
         self.arrivals: list[tuple[str, float, bytes]] = []
-        self._subs = [session.declare_subscriber(k, zenoh.handlers.FifoChannel(4096)) for k in (
-            keys.planner_stop, keys.cmd_path, keys.event_drop, keys.cmd_servo)]
-        self._names = {keys.planner_stop: "stop", keys.cmd_path: "path", keys.event_drop: "drop",
-                       keys.cmd_servo: "servo"}
+        names = {keys.planner_stop: "stop", keys.cmd_path: "path", keys.event_drop: "drop", keys.cmd_servo: "servo"}
+        self._subs = [session.declare_subscriber(key, self._stamp(name)) for key, name in names.items()]
+
+    def _stamp(self, name: str):
+        def on_sample(sample) -> None:
+            self.arrivals.append((name, time.perf_counter(), sample.payload.to_bytes()))
+        return on_sample
 
     def drain(self) -> None:
-        for sub in self._subs:
-            while (s := sub.try_recv()) is not None:
-                self.arrivals.append((self._names[str(s.key_expr)], time.perf_counter(), s.payload.to_bytes()))
+        """Nothing to do: arrivals are stamped as they come."""
 
-    def latencies(self, trigger: str, reaction: str, source: str | None = None) -> list[float]:
+    def latencies(self, trigger: str, reaction: str, source: str | None = None,
+                  episode_start: str = "stop") -> list[float]:
+        """Trigger -> first reaction, never paired across episodes (a planner stop starts the next)."""
         out, pending = [], None
         for kind, t, payload in sorted(self.arrivals, key=lambda a: a[1]):
             if kind == trigger:
                 pending = t
+            elif kind == episode_start:
+                pending = None
             elif kind == reaction and pending is not None:
                 if source is None or codec.decode(payload, ServoChunk).source == source:
                     out.append((t - pending) * 1e3)
