@@ -142,7 +142,7 @@ class BridgeService(Service):
 
     def _on_perturb(self, _key: str, p: Perturbation) -> None:
         if p.kind == "grasp_failure":
-            self.sim.induce_grasp_failure()
+            self.sim.induce_grasp_failure(every=p.at == "every")
         elif p.at == "now":
             self.sim.knock_out()
         else:

@@ -95,11 +95,16 @@ class SkillExecution:
         if self.state != "pending":
             return []
         self.state = "running"
+        if self.run == "resume":
+            # The corrector's regrasp is a pick-up too: check the grasp before placing anything.
+            self._segment, self._checking_since = -1, float("-inf")
+            return [self._status("running")]
         return self._begin_segment(0)
 
     def on_progress(self, progress: MotionProgress) -> list[Action]:
         """Progress of a path; progress of any other path than the current segment is ignored."""
-        if not self.active or self._checking_since is not None or progress.path_id != self.path_id:
+        if not self.active or self._checking_since is not None or self._segment < 0 \
+                or progress.path_id != self.path_id:
             return []
         if progress.state in ("stopped", "rejected"):
             return self._fail(f"motion_{progress.state}: {progress.reason}", stop=False)

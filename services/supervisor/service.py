@@ -72,7 +72,6 @@ class SupervisorService(Service):
         self._task: str | None = None
         self._last_announce = -1e9
         self._wall = 0.0  # monotonic time of the current loop turn
-        self._fail_every_grasp = False  # simulation experiment: every regrasp fails as well
         self._alive_sub = session.liveliness().declare_subscriber(
             self.keys.alive(), zenoh.handlers.RingChannel(64), history=True)
         self.serve(self.keys.supervisor_ctl, ControlRequest, self._on_ctl)
@@ -141,9 +140,9 @@ class SupervisorService(Service):
         if request.options.get("knock_out"):
             self.publish(self.keys.sim_perturb, Perturbation(kind="knock_out", at=request.options["knock_out"]))
         if request.options.get("grasp_failure"):
-            self.publish(self.keys.sim_perturb, Perturbation(kind="grasp_failure"))
-        # "every": each regrasp fails too, an episode the corrector cannot recover
-        self._fail_every_grasp = request.options.get("grasp_failure") == "every"
+            # "every": each regrasp fails too, an episode the corrector cannot recover
+            every = request.options["grasp_failure"] == "every"
+            self.publish(self.keys.sim_perturb, Perturbation(kind="grasp_failure", at="every" if every else "now"))
         return True
 
     def _reply(self, ok: bool, message: str) -> ControlReply:
@@ -189,8 +188,6 @@ class SupervisorService(Service):
         for action in transition.actions:
             if isinstance(action, Announce):
                 self._announce()
-                if action.mode is Mode.CORRECTOR and self._fail_every_grasp:
-                    self.publish(self.keys.sim_perturb, Perturbation(kind="grasp_failure"))
             elif isinstance(action, StopArm):
                 self.publish(self.keys.cmd_stop, StopCommand(source=self.name, epoch=self.machine.epoch,
                                                              controlled=action.controlled, reason=action.reason[:200]))

@@ -27,8 +27,7 @@ def test_stop_offset_fails_in_the_disassembly_stage(session):
     assert not report.approaching  # stopped outside the valid pre-grasp region
     assert not report.disassembly and not report.final_success
     assert Mode.SKILL in [e.mode for e in report.timeline]  # the skill ran and failed physically
-    assert report.timeline[-1].mode is Mode.FAILED
-    assert "skill failed" in report.ended_because or "corrector" in report.ended_because
+    assert "skill failed: grasp_failed" in report.ended_because  # where it failed
 
 
 def test_knock_out_during_placement_is_recovered_by_the_corrector(session):

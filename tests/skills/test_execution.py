@@ -143,9 +143,10 @@ def test_running_progress_reports_each_new_waypoint_once():
     assert run.on_progress(progress(run.path_id, index=0)) == []
 
 
-def test_resume_runs_only_the_placement():
+def test_resume_checks_the_regrasp_then_runs_only_the_placement():
     run = SkillExecution(make_skill(), "resume")
-    first = run.start()
+    assert statuses(run.start()) == [("running", -1)]  # nothing moves before the grasp check
+    first = run.on_state(robot(t=2.0, width=0.004))  # the gap stays open on the part: held
     assert first[0] == SetDropMonitor(True)
     assert sent(first)[0].path_id == "ram_removal.resume.place" and len(sent(first)[0].waypoints) == 4
     assert statuses(first) == [("running", 3)]
@@ -153,9 +154,18 @@ def test_resume_runs_only_the_placement():
     assert statuses(finish_segment(run)) == [("done", 7)]
 
 
+def test_resume_after_a_regrasp_that_holds_nothing_fails_without_moving():
+    run = SkillExecution(make_skill(), "resume")
+    run.start()
+    actions = run.on_state(robot(t=2.0, width=0.0))
+    assert sent(actions) == [] and statuses(actions) == [("failed", -1)]
+    assert run.reason == "grasp_failed"
+
+
 def test_cancel_stops_and_disarms():
     run = SkillExecution(make_skill(), "resume")
     run.start()
+    run.on_state(robot(t=2.0, width=0.004))
     actions = run.cancel("abort")
     assert actions[:2] == [StopArm("abort"), SetDropMonitor(False)]
     assert run.cancel("abort") == [] and run.start() == []

@@ -95,6 +95,7 @@ class SimCell:
         self._gripper_cmd = 0.0
         self._pushes: list[_Push] = []
         self._fail_next_grasp = False  # armed by induce_grasp_failure(), fires at the next close
+        self._fail_every_grasp = False  # induce_grasp_failure(every=True): every close fails
         self._failure_pending = False  # the close happened: push the component out once it leaves its seat
 
     # --- episode ---------------------------------------------------------------------------------
@@ -110,6 +111,7 @@ class SimCell:
         self._arm.hold(self.home_q)
         self._pushes.clear()
         self._fail_next_grasp = False
+        self._fail_every_grasp = False
         self._failure_pending = False
         self.set_gripper(0.0)
         mujoco.mj_forward(self.model, self.data)
@@ -181,7 +183,7 @@ class SimCell:
     def set_gripper(self, command: float) -> None:
         """0 open .. 1 closed (position command of the 2F-85)."""
         command = float(np.clip(command, 0.0, 1.0))
-        if self._fail_next_grasp and command >= self.config.gripper_closed_command:
+        if (self._fail_next_grasp or self._fail_every_grasp) and command >= self.config.gripper_closed_command:
             self._fail_next_grasp = False
             self._failure_pending = True
         self._gripper_cmd = command
@@ -311,9 +313,11 @@ class SimCell:
         body = self.model.body(self._task.component_body).id
         self._pushes.append(_Push(body=body, force=force * approach, until=self.time + duration))
 
-    def induce_grasp_failure(self) -> None:
-        """The next grasp fails: once the component leaves its seat in the fingers, it is pushed out."""
+    def induce_grasp_failure(self, every: bool = False) -> None:
+        """The next grasp (``every``: each grasp until reset) fails: once the component leaves its seat
+        in the fingers, it is pushed out."""
         self._fail_next_grasp = True
+        self._fail_every_grasp = every
 
     def _apply_pushes(self) -> None:
         if self._failure_pending and self._task.out_of_seat(self.data):
