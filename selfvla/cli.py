@@ -62,6 +62,28 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_eval(args) -> int:
+    from selfvla.evaluate import run_eval
+
+    return run_eval(args)
+
+
+def _cmd_train(args) -> int:
+    import shlex
+    import sys
+    from pathlib import Path
+
+    from vla.compact.model import ModelConfig
+    from vla.compact.train import TrainConfig, train
+
+    model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size)
+    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
+    result = train(args.role, [Path(d) for d in args.data], Path(args.out), float(args.hz), model, config,
+                   command=shlex.join(["selfvla", *sys.argv[1:]]))
+    print(json.dumps(result, indent=2))
+    return 0
+
+
 def _cmd_skills_record(args) -> int:
     from selfvla.skills_cli import record
 
@@ -80,15 +102,17 @@ def _cmd_sim_snapshot(args) -> int:
 
 def _cmd_record(args) -> int:
     from vla.data.cli import record
+    from vla.data.recorder import RecordConfig
 
-    print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed)))
+    config = RecordConfig(noise_m=args.noise_mm / 1000.0, stop_after=args.stop_after)
+    print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config)))
     return 0
 
 
 def _cmd_dataset_build(args) -> int:
     from vla.data.cli import build
 
-    print(json.dumps(build(args.raw, args.out, args.hz), indent=2))
+    print(json.dumps(build(args.raw, args.out, args.hz, args.kinds), indent=2))
     return 0
 
 
@@ -108,6 +132,10 @@ def _add_data_commands(sub) -> None:
                      help="paper8: the 8 fixed placements; random: the training distribution (never test)")
     rec.add_argument("--failure-share", type=float, default=0.2, help="share of episodes with an induced grasp failure")
     rec.add_argument("--seed", type=int, default=0)
+    rec.add_argument("--noise-mm", type=float, default=0.0,
+                     help="operator's DART-style execution noise, per-step std (mm), fading near the target")
+    rec.add_argument("--stop-after", choices=["end", "approach", "correction"], default="end",
+                     help="end the episode at the planner's (approach) or the corrector's (correction) stop token")
     rec.add_argument("--resume", action="store_true", help="continue an interrupted run (also the default)")
     rec.set_defaults(fn=_cmd_record)
     ds = sub.add_parser("dataset", help="build and export datasets").add_subparsers(dest="dataset_cmd", required=True)
@@ -115,12 +143,28 @@ def _add_data_commands(sub) -> None:
     b.add_argument("--raw", nargs="+", required=True, help="one or more recording directories")
     b.add_argument("--out", required=True)
     b.add_argument("--hz", type=int, nargs="+", choices=[30, 10], help="rates to build (default both)")
+    b.add_argument("--kinds", nargs="+", choices=["planner", "corrector", "e2e"], help="datasets to build (default all)")
     b.set_defaults(fn=_cmd_dataset_build)
     e = ds.add_parser("export", help="export a built dataset to the LeRobot format")
     e.add_argument("--data", required=True, help="a built dataset directory, e.g. OUT/planner_30hz")
     e.add_argument("--format", choices=["lerobot-v2.1", "lerobot-v3.0"], required=True)
     e.add_argument("--out", required=True)
     e.set_defaults(fn=_cmd_dataset_export)
+
+
+def _policy_arguments(p: argparse.ArgumentParser) -> None:
+    """What `demo` and `eval` share: the policies and the cell they run on."""
+    p.add_argument("--planner", choices=["torch", "scripted"], default="torch",
+                   help="policy backend of the planner and the corrector (torch: the shipped checkpoints)")
+    p.add_argument("--hz", type=int, choices=[10, 30], default=10, help="policy rate (picks the checkpoints)")
+    p.add_argument("--planner-checkpoint", help="torch: another planner checkpoint (file or shipped name, e.g. planner_paper8_10hz)")
+    p.add_argument("--split", choices=["paper8", "train", "test"], default="test",
+                   help="placement distribution (test: held out)")
+    p.add_argument("--stop-offset-mm", type=float, default=0.0,
+                   help="scripted planner stops this far from the pre-grasp pose (tolerance studies)")
+    p.add_argument("--pacing", choices=["fast", "realtime"], default="fast")
+    p.add_argument("--timeout", type=float, default=900.0, help="seconds to wait for each report")
+    p.add_argument("--config", help="base cell config (default deploy/config/sim.yaml)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -144,20 +188,33 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the main job: bring the cell up, run one episode, bring it down")
     demo.add_argument("--task", choices=["cpu", "ram"], default="cpu")
     demo.add_argument("--mode", choices=["selfvla", "e2e"], default="selfvla")
-    demo.add_argument("--planner", choices=["scripted"], default="scripted",
-                      help="policy backend of the planner and the corrector")
     demo.add_argument("--seed", type=int, default=0, help="placement seed")
-    demo.add_argument("--split", choices=["paper8", "train", "test"], default="test",
-                      help="placement distribution (test: held out)")
-    demo.add_argument("--stop-offset-mm", type=float, default=0.0,
-                      help="scripted planner stops this far from the pre-grasp pose (tolerance studies)")
     demo.add_argument("--knock-out", action="store_true",
                       help="knock the component out of the gripper during placement (recovery)")
-    demo.add_argument("--pacing", choices=["fast", "realtime"], default="fast")
-    demo.add_argument("--timeout", type=float, default=900.0, help="seconds to wait for the report")
+    _policy_arguments(demo)
     demo.add_argument("--json", action="store_true")
-    demo.add_argument("--config", help="base cell config (default deploy/config/sim.yaml)")
     demo.set_defaults(fn=_cmd_demo)
+    ev = sub.add_parser("eval", help="run N episodes on held-out placements and count the stages")
+    ev.add_argument("--task", choices=["cpu", "ram"], required=True)
+    ev.add_argument("--mode", choices=["selfvla", "e2e"], default="selfvla")
+    ev.add_argument("--trials", type=int, default=20)
+    ev.add_argument("--seed", type=int, default=0, help="draws the trials' placement seeds")
+    _policy_arguments(ev)
+    ev.add_argument("--json", action="store_true")
+    ev.set_defaults(fn=_cmd_eval)
+    tr = sub.add_parser("train", help="train the compact VLA on a built dataset (CPU, progress bar)")
+    tr.add_argument("--role", choices=["planner", "corrector", "e2e"], required=True)
+    tr.add_argument("--hz", type=int, choices=[10, 30], required=True)
+    tr.add_argument("--data", nargs="+", required=True, help="built dataset directories at that rate (e.g. OUT/planner_10hz)")
+    tr.add_argument("--out", required=True, help="checkpoint file (.pt); the loss log goes beside it")
+    tr.add_argument("--steps", type=int, default=4000)
+    tr.add_argument("--batch-size", type=int, default=64)
+    tr.add_argument("--lr", type=float, default=1e-3)
+    tr.add_argument("--chunk-steps", type=int, default=4)
+    tr.add_argument("--image-size", type=int, default=64)
+    tr.add_argument("--threads", type=int, default=2)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.set_defaults(fn=_cmd_train)
     bench = sub.add_parser("bench", help="benchmarks that print numbers")
     bench.add_argument("what", choices=["codec", "bus", "sim", "loop"])
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop`")

@@ -1,45 +1,69 @@
 """``selfvla demo``: the main job. Bring the simulated cell up under the process manager, run one
-SELF-VLA episode, print its report, bring everything down."""
+SELF-VLA episode, print its report, bring everything down. ``selfvla eval`` runs many episodes on
+one cell and counts the paper's stages."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+from collections.abc import Iterator
 
 from selfvla.bus_client import tool_session
 from selfvla.ctl import print_report, report_json, start_episode, wait_for_report
 from selfvla.procman import CellProcesses
 from services.common.config import default_config_path, load_config, write_derived_config
 
+# The shipped learned policies per rate (vla/checkpoints; `make checkpoints` rebuilds them).
+LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", "e2e": f"e2e_{hz}hz"} for hz in (10, 30)}
 
-def demo_overrides(args) -> dict:
-    policy = {"backend": args.planner}
-    planner = dict(policy, scripted={"stop_offset_mm": args.stop_offset_mm})
+
+def policy_overrides(backend: str, hz: int, stop_offset_mm: float = 0.0, planner_checkpoint: str | None = None) -> dict:
+    runtime = {"rate_hz": float(hz)}
+    if backend == "torch":
+        names = LEARNED[hz]
+        planner = {"backend": "torch", "runtime": runtime, "checkpoint": planner_checkpoint or names["planner"],
+                   "e2e_checkpoint": names["e2e"]}
+        corrector = {"backend": "torch", "runtime": runtime, "checkpoint": names["corrector"]}
+    else:
+        planner = {"backend": backend, "runtime": runtime, "scripted": {"stop_offset_mm": stop_offset_mm}}
+        corrector = {"backend": backend, "runtime": runtime}
+    return {"planner": planner, "corrector": corrector}
+
+
+def cell_overrides(args) -> dict:
+    policies = policy_overrides(args.planner, args.hz, args.stop_offset_mm, getattr(args, "planner_checkpoint", None))
     return {"services": {
         "robot_bridge": {"pacing": args.pacing},
-        "planner": planner,
-        "corrector": dict(policy),
+        **policies,
         "supervisor": {"planner_backend": args.planner, "corrector_backend": args.planner, "sim_split": args.split},
     }}
 
 
-def run_demo(args) -> int:
+@contextlib.contextmanager
+def running_cell(args, quiet: bool) -> Iterator:
+    """The simulated cell under supervisord with the policies ``args`` asks for; yields (session, cell)."""
     base = args.config or default_config_path("sim")
     procs = CellProcesses.for_profile("sim")
-    config = write_derived_config(base, demo_overrides(args), procs.run_dir / "demo-cell.yaml")
+    config = write_derived_config(base, cell_overrides(args), procs.run_dir / "demo-cell.yaml")
     procs = CellProcesses.for_profile("sim", str(config))
-    if not args.json:
-        print(f"bringing the cell up ({args.planner} planner, {args.pacing} pacing) ...")
+    if not quiet:
+        print(f"bringing the cell up ({args.planner} policies at {args.hz} Hz, {args.pacing} pacing) ...")
     procs.up()
     try:
         cell = load_config(config)
         with tool_session(cell) as session:
-            options = {"knock_out": "placement"} if args.knock_out else {}
-            reply = start_episode(session, cell, args.task, args.mode, args.seed, options)
-            if not reply.ok:
-                print(json.dumps({"ok": False, "error": reply.message}) if args.json else f"refused: {reply.message}")
-                return 1
-            report = wait_for_report(session, cell, reply.episode_id, args.timeout)
-        print(json.dumps(report_json(report))) if args.json else print_report(report)
-        return 0 if report.final_success else 1
+            yield session, cell
     finally:
         procs.down()
+
+
+def run_demo(args) -> int:
+    with running_cell(args, args.json) as (session, cell):
+        options = {"knock_out": "placement"} if args.knock_out else {}
+        reply = start_episode(session, cell, args.task, args.mode, args.seed, options)
+        if not reply.ok:
+            print(json.dumps({"ok": False, "error": reply.message}) if args.json else f"refused: {reply.message}")
+            return 1
+        report = wait_for_report(session, cell, reply.episode_id, args.timeout)
+    print(json.dumps(report_json(report))) if args.json else print_report(report)
+    return 0 if report.final_success else 1

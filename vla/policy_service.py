@@ -11,17 +11,24 @@ from typing import Any, Literal
 
 from pydantic import Field
 
-from schemas.messages import GroundTruth, ModeAnnouncement, Observation, ServoChunk, StopTokenEvent
+from schemas.messages import GroundTruth, Mode, ModeAnnouncement, Observation, ServoChunk, StopTokenEvent
 from schemas.errors import ConfigError
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
+from vla.checkpoints import resolve_checkpoint
 from vla.runtime import ChunkRunner, RuntimeConfig
 
 
 class PolicyServiceConfig(Frozen):
-    # Policy backend: scripted (privileged, simulation only); learned backends plug in here.
-    backend: Literal["scripted"] = "scripted"
+    # Policy backend: scripted (privileged, simulation only) or torch (a compact VLA checkpoint).
+    backend: Literal["scripted", "torch"] = "scripted"
     runtime: RuntimeConfig = RuntimeConfig()
+    # torch: a checkpoint file, or the name of one shipped in vla/checkpoints (e.g. planner_10hz).
+    checkpoint: str | None = None
+    # Planner only: the end-to-end baseline's checkpoint, run when the supervisor's mode is e2e.
+    e2e_checkpoint: str | None = None
+    # CPU threads for inference.
+    threads: int = 1
     # Settings of the scripted backend (fields of vla.backends.scripted.ScriptedConfig).
     scripted: dict[str, Any] = Field(default_factory=dict)
 
@@ -32,7 +39,24 @@ def make_backend(role: str, config: PolicyServiceConfig):
 
         cfg = ScriptedConfig(step_dt=1.0 / config.runtime.rate_hz, **config.scripted)
         return ScriptedCorrector(cfg) if role == "corrector" else ScriptedPlanner(cfg)
+    if config.backend == "torch":
+        return _torch_backend(config.checkpoint, role, config)
     raise ConfigError(f"policy backend {config.backend!r} is not available")
+
+
+def _torch_backend(checkpoint: str | None, role: str, config: PolicyServiceConfig):
+    from vla.backends.torch_policy import TorchBackend
+
+    if not checkpoint:
+        raise ConfigError(f"the torch backend of the {role} needs a checkpoint")
+    return TorchBackend(resolve_checkpoint(checkpoint), role, config.runtime.rate_hz, config.threads)
+
+
+def make_e2e_backend(role: str, config: PolicyServiceConfig):
+    """The end-to-end baseline's policy (the planner process runs it), or None if not configured."""
+    if role != "planner" or not config.e2e_checkpoint:
+        return None
+    return _torch_backend(config.e2e_checkpoint, "e2e", config)
 
 
 class PolicyService(Service):
@@ -42,7 +66,9 @@ class PolicyService(Service):
         super().__init__(session, cell)
         self.config = cell.section(self.name, PolicyServiceConfig)
         self.backend = make_backend(self.role, self.config)
-        self.runner = ChunkRunner(self.backend, self.config.runtime)
+        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime)
+        e2e = make_e2e_backend(self.role, self.config)
+        self._e2e_runner = ChunkRunner(e2e, self.config.runtime) if e2e is not None else None
         self.mode: ModeAnnouncement | None = None
         self._obs: Observation | None = None
         self._answered_seq = -1
@@ -60,6 +86,8 @@ class PolicyService(Service):
             return
         self.mode = mode
         if self.in_control:
+            e2e = mode.mode is Mode.E2E and self._e2e_runner is not None
+            self.runner = self._e2e_runner if e2e else self._role_runner
             self.runner.start(mode.task or "", mode.instruction, self._obs.t if self._obs else 0.0)
         self._follow_observations(self.in_control)
 
@@ -95,5 +123,6 @@ class PolicyService(Service):
 
     def status_extra(self) -> dict[str, Any]:
         return {"role": self.role, "backend": self.config.backend, "in_control": self.in_control,
+                "checkpoint": self.config.checkpoint, "e2e_checkpoint": self.config.e2e_checkpoint,
                 "chunks_sent": self.chunks_sent, "stopped": self.runner.stopped,
                 "mode": self.mode.mode.value if self.mode else None}

@@ -37,6 +37,10 @@ class ScriptedConfig(Frozen):
     # Human-like variation: amplitude of a slow lateral wander (m), fading within fade_distance (m).
     wander_m: float = 0.01
     fade_distance: float = 0.05
+    # DART-style execution noise: per-step Gaussian position noise (m, std), fading linearly within
+    # noise_fade_distance (m) of the target, so demonstrations visit (and correct) off-course states.
+    noise_m: float = 0.0
+    noise_fade_distance: float = 0.02
     # Stop this far from the true pre-grasp pose, along the tool x axis (mm): for tolerance studies.
     stop_offset_mm: float = 0.0
     # Corrector: lift after the regrasp (m); the close is held at least close_hold_steps inferences and
@@ -103,8 +107,14 @@ class ScriptedPlanner:
         if self._via_reached and pos_err < c.stop_tolerance_m and rot_err < c.stop_tolerance_rad:
             return np.array([[0, 0, 0, 0, 0, 0, STOP_TOKEN]], dtype=float)
         speed = c.fine_speed if self._via_reached and pos_err < c.fine_distance else c.speed
-        return chunk_toward(tcp, aim, c.chunk_steps, speed * c.step_dt, c.angular_speed * c.step_dt,
-                            obs.state.gripper_command, self._wander(tcp, aim, obs.t))
+        chunk = chunk_toward(tcp, aim, c.chunk_steps, speed * c.step_dt, c.angular_speed * c.step_dt,
+                             obs.state.gripper_command, self._wander(tcp, aim, obs.t))
+        if c.noise_m > 0.0:
+            fade = min(1.0, pos_err / c.noise_fade_distance)
+            chunk[:, :3] += self._rng.normal(0.0, c.noise_m * fade, (len(chunk), 3))
+            norm = np.linalg.norm(chunk[:, :3], axis=1, keepdims=True)
+            chunk[:, :3] *= np.minimum(1.0, speed * c.step_dt / np.maximum(norm, 1e-12))  # the hand's speed cap
+        return chunk
 
     def _wander(self, tcp: np.ndarray, aim: np.ndarray, t: float) -> np.ndarray:
         c = self.config

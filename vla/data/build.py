@@ -121,8 +121,8 @@ def dataset_episodes(kind: str, raw: Episode) -> list[Episode]:
     elif kind == "corrector":
         parts = [(s, "correction") for s in phase_segments(raw, "correction")]
         parts += [(s, "pick_and_lift") for s in pick_and_lift_segments(raw)]
-    elif kind == "e2e":
-        return [raw.select(np.arange(len(raw)))]
+    elif kind == "e2e":  # whole episodes only: not those a recording cut short (--stop-after)
+        return [] if raw.meta.get("ended_because", "").startswith("stopped after") else [raw.select(np.arange(len(raw)))]
     else:
         raise DataError(f"unknown dataset kind {kind!r}; have {KINDS}")
     out = []

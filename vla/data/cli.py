@@ -38,7 +38,8 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     run = {"task": task, "placements": placements, "failure_share": failure_share, "seed": seed,
-           "fps": config.fps, "image_size": [config.image_height, config.image_width]}
+           "fps": config.fps, "image_size": [config.image_height, config.image_width],
+           "noise_m": config.noise_m, "stop_after": config.stop_after}
     run_file = out / _RUN_FILE
     if run_file.exists():
         before = json.loads(run_file.read_text())
@@ -66,10 +67,10 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
             "frames": sum(m["frames"] for m in results)}
 
 
-def build(raw: list[str], out: str, hz: list[int] | None = None) -> dict:
-    from .build import build_datasets
+def build(raw: list[str], out: str, hz: list[int] | None = None, kinds: list[str] | None = None) -> dict:
+    from .build import KINDS, build_datasets
 
-    built = build_datasets([Path(r) for r in raw], Path(out), tuple(hz or (30, 10)))
+    built = build_datasets([Path(r) for r in raw], Path(out), tuple(hz or (30, 10)), tuple(kinds or KINDS))
     return {b.name: {"episodes": b.episodes, "frames": b.frames, "path": str(b.path)} for b in built}
 
 

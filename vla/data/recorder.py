@@ -10,6 +10,7 @@ Episode: approach (planner, to its stop token) -> skill (full path from where th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,11 @@ class RecordConfig(Frozen):
     # Human-like variation of the operator per episode: speed scale range, wander amplitude range (m).
     speed_scale: tuple[float, float] = (0.8, 1.2)
     wander_m: tuple[float, float] = (0.004, 0.015)
+    # Operator's DART-style execution noise (m, per-step std; ScriptedConfig.noise_m).
+    noise_m: float = 0.0
+    # End the episode early: "approach" at the planner's stop token (all a planner dataset needs),
+    # "correction" at the corrector's stop token (skips the resumed placement); "end" records it all.
+    stop_after: Literal["end", "approach", "correction"] = "end"
     # Overrides of the bridge's motion limits (fields of MotionLimits), on top of the cell config's.
     limits: dict[str, float] = {}
 
@@ -144,7 +150,7 @@ class _Run:
         scale = rng.uniform(*self.config.speed_scale)
         base = ScriptedConfig()
         op = ScriptedConfig(speed=base.speed * scale, angular_speed=base.angular_speed * scale,
-                            wander_m=rng.uniform(*self.config.wander_m), seed=spec.seed,
+                            wander_m=rng.uniform(*self.config.wander_m), noise_m=self.config.noise_m, seed=spec.seed,
                             step_dt=1.0 / rec.runtime.rate_hz, chunk_steps=rec.runtime.execute_steps)
         self.planner = ChunkRunner(ScriptedPlanner(op), rec.runtime)
         self.corrector = ChunkRunner(ScriptedCorrector(op), rec.runtime)
@@ -220,7 +226,9 @@ class _Run:
         obs = Observation(t=self.cell.time, seq=self.obs_seq, state=self.core.state(),
                           images=[CameraImage(camera="wrist", width=8, height=8, jpeg=_PLACEHOLDER_JPEG)])
         decision = self.policy.act(obs)
-        if decision.stop:
+        if decision.stop and self.config.stop_after in ("approach", "correction") and self.phase == self.config.stop_after:
+            self.ended = f"stopped after {self.phase}"
+        elif decision.stop:
             if self.phase == "approach" and self.spec.grasp_failure:
                 self.cell.induce_grasp_failure()
             self.start_skill("full" if self.phase == "approach" else "resume")

@@ -1,0 +1,139 @@
+"""The compact VLA: features, model, training on a tiny real recording, checkpoint, torch backend."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from geometry import pose as P
+from schemas.errors import ConfigError
+from schemas.examples import robot_state
+from schemas.messages import STOP_TOKEN, CameraImage, Observation
+from vla.backends.torch_policy import TorchBackend
+from vla.compact.checkpoint import Checkpoint, CompactPolicy
+from vla.compact.features import STATE_DIM, state_features, token_batch, tokens
+from vla.compact.model import CompactVLA, ModelConfig, parameter_count
+from vla.compact.train import TrainConfig, chunk_targets, train
+from vla.data.cli import build, record
+from vla.data.episode import PHASES, list_episodes, read_episode
+from vla.data.recorder import RecordConfig
+
+TINY = RecordConfig(image_width=64, image_height=64, stop_after="approach", noise_m=0.002)
+
+
+def test_state_features_are_continuous_where_the_axis_angle_flips():
+    down = np.array([0.1, -0.4, 0.2, np.pi, 0.0, 0.0])
+    a = P.compose(down, np.array([0, 0, 0, 0.01, 0, 0]))
+    b = P.compose(down, np.array([0, 0, 0, -0.01, 0, 0]))
+    assert np.linalg.norm(a[3:] - b[3:]) > 1.0  # the rotation vectors jump...
+    fa, fb = state_features(a, 0.05), state_features(b, 0.05)
+    assert fa.shape == (1, STATE_DIM)
+    assert np.abs(fa - fb).max() < 0.03  # ...the features do not
+
+
+def test_instruction_tokens_are_deterministic_and_tell_tasks_apart():
+    cpu, ram = "extract the CPU from the socket", "remove the RAM module from the slot"
+    assert tokens(cpu, 256) == tokens(cpu.upper() + "!", 256)
+    assert set(tokens(cpu, 256)) != set(tokens(ram, 256))
+    batch = token_batch([cpu, "ram"], 256)
+    assert batch.shape == (2, 6) and batch[1, 1:].tolist() == [0] * 5 and batch.min() >= 0 and batch.max() < 256
+
+
+def test_model_shapes_size_and_speed_budget():
+    config = ModelConfig()
+    model = CompactVLA(config).eval()
+    n = parameter_count(model)
+    assert n * 4 < 10e6  # float32 checkpoint under 10 MB
+    images = torch.rand(3, len(config.cameras), 3, config.image_size, config.image_size)
+    actions, stop = model(images, torch.zeros(3, STATE_DIM), torch.ones(3, 4, dtype=torch.long))
+    assert actions.shape == (3, config.chunk_steps, config.action_dim) and stop.shape == (3, config.chunk_steps)
+
+
+def test_chunk_targets_pad_without_motion_and_keep_the_stop_token():
+    action = np.array([[0.01, 0, 0, 0, 0, 0, 0.0], [0.0, 0.02, 0, 0, 0, 0, 1.0], [0, 0, 0, 0, 0, 0, STOP_TOKEN]])
+    chunks, stop = chunk_targets(action, 4)
+    assert chunks.shape == (3, 4, 7)
+    np.testing.assert_allclose(chunks[0, :3], action)
+    assert np.all(chunks[1, 2:, :6] == 0) and np.all(chunks[1, 2:, 6] == STOP_TOKEN)
+    assert stop.tolist() == [[False, False, True, True], [False, True, True, True], [True] * 4]
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("compact")
+    summary = record("ram", 2, tmp / "raw", placements="random", failure_share=0.0, config=TINY, progress=False)
+    built = build([str(tmp / "raw")], str(tmp / "ds"), hz=[10], kinds=["planner", "e2e"])
+    out = tmp / "planner.pt"
+    result = train("planner", [tmp / "ds" / "planner_10hz"], out, 10.0, ModelConfig(image_size=32),
+                   TrainConfig(steps=60, batch_size=16, log_every=10, threads=1), progress=False)
+    return tmp, summary, built, out, result
+
+
+def test_an_approach_only_recording_ends_at_the_stop_token_and_feeds_no_e2e_data(trained):
+    tmp, summary, built, _, _ = trained
+    assert summary["recorded"] == 2
+    for _, path in list_episodes(tmp / "raw"):
+        ep = read_episode(path, images=False)
+        assert ep.meta["ended_because"] == "stopped after approach"
+        assert set(np.unique(ep.frames["phase"])) == {PHASES.index("approach")}
+    assert built["planner_10hz"]["episodes"] == 2 and built["e2e_10hz"]["episodes"] == 0
+
+
+def test_training_lowers_the_loss_and_writes_a_complete_checkpoint(trained):
+    tmp, _, _, out, result = trained
+    rows = [json.loads(line) for line in Path(result["log"]).read_text().splitlines()]
+    assert len(rows) == 6 and rows[-1]["step"] == 60
+    assert rows[-1]["loss"] < rows[0]["loss"]
+    ck = Checkpoint.load(out)
+    assert ck.role == "planner" and ck.hz == 10.0 and ck.model_config.image_size == 32
+    assert len(ck.meta["data_hash"]) == 64 and ck.meta["frames"] == result["frames"] > 20
+    assert np.all(ck.norm.action_std > 0) and ck.norm.state_mean.shape == (STATE_DIM,)
+    assert result["size_bytes"] < 10e6
+
+
+def _observation(ep, k: int, cameras=("wrist", "side")) -> Observation:
+    f = ep.frames
+    state = robot_state().model_copy(update={"tcp_pose": f["tcp"][k].tolist(), "gripper_width": float(f["gripper_width"][k])})
+    images = [CameraImage(camera=c, width=64, height=64, jpeg=ep.images[c][k]) for c in cameras]
+    return Observation(t=float(f["t"][k]), seq=k, state=state, images=images)
+
+
+def test_torch_backend_acts_from_images_and_state_only(trained):
+    tmp, _, _, out, _ = trained
+    backend = TorchBackend(out, "planner", 10.0)
+    assert backend.needs_truth is False
+    backend.reset("ram", "remove the RAM module from the slot")
+    ((_, path), *_) = list_episodes(tmp / "ds" / "planner_10hz")
+    ep = read_episode(path)
+    chunk = backend.infer(_observation(ep, 0))
+    assert chunk.ndim == 2 and chunk.shape[1] == 7 and 1 <= len(chunk) <= 4 and np.all(np.isfinite(chunk))
+    motion = chunk[chunk[:, 6] != STOP_TOKEN]
+    assert np.all((motion[:, 6] >= 0) & (motion[:, 6] <= 1))
+    with pytest.raises(AssertionError):
+        backend.observe_truth(None)
+    with pytest.raises(ValueError, match="lacks camera"):
+        backend.infer(_observation(ep, 0, cameras=("wrist",)))
+
+
+def test_torch_backend_refuses_a_checkpoint_of_another_role_or_rate(trained):
+    out = trained[3]
+    with pytest.raises(ConfigError, match="planner role, not corrector"):
+        TorchBackend(out, "corrector", 10.0)
+    with pytest.raises(ConfigError, match="10 Hz"):
+        TorchBackend(out, "planner", 30.0)
+    with pytest.raises(ConfigError, match="does not exist"):
+        CompactPolicy.load(out.parent / "missing.pt")
+
+
+def test_the_stop_logit_becomes_the_stop_token_in_the_gripper_dimension(trained):
+    policy = CompactPolicy.load(trained[3])
+    with torch.no_grad():
+        policy.model.stop.bias.fill_(-50.0)
+        policy.model.stop.bias[2] = 50.0  # step 2 stops
+    policy.set_instruction("remove the RAM module")
+    images = np.zeros((2, 32, 32, 3), np.uint8)
+    chunk = policy.act(images, np.array([0.1, -0.4, 0.2, np.pi, 0, 0]), 0.08)
+    assert len(chunk) == 3 and chunk[2, 6] == STOP_TOKEN and np.all(chunk[2, :6] == 0)
+    assert np.all(chunk[:2, 6] <= 1.0)

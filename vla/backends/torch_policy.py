@@ -1,0 +1,45 @@
+"""The ``torch`` backend: a compact VLA checkpoint trained by ``selfvla train``. It sees what a real
+cell gives it (both camera images, the robot state, the instruction), never ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from schemas.errors import ConfigError
+from schemas.messages import GroundTruth, Observation
+from vla.compact.checkpoint import CompactPolicy
+from vla.compact.features import decode_image
+
+
+class TorchBackend:
+    name = "torch"
+    needs_truth = False
+
+    def __init__(self, checkpoint: str | Path, role: str, rate_hz: float, threads: int = 1):
+        self.policy = CompactPolicy.load(checkpoint, threads)
+        ck = self.policy.checkpoint
+        if ck.role != role:
+            raise ConfigError(f"checkpoint {checkpoint} was trained for the {ck.role} role, not {role}")
+        if abs(ck.hz - rate_hz) > 1e-6:
+            raise ConfigError(f"checkpoint {checkpoint} runs at {ck.hz:g} Hz; the runtime is set to {rate_hz:g} Hz")
+        self.cameras = tuple(self.policy.config.cameras)
+        self.size = self.policy.config.image_size
+        self.chunk_steps = self.policy.config.chunk_steps
+
+    def reset(self, task: str, instruction: str) -> None:
+        self.policy.set_instruction(instruction)
+
+    def observe_truth(self, truth: GroundTruth) -> None:
+        raise AssertionError("a learned policy never receives ground truth")
+
+    def images(self, obs: Observation) -> np.ndarray:
+        by_camera = {img.camera: img for img in obs.images}
+        missing = [c for c in self.cameras if c not in by_camera]
+        if missing:
+            raise ValueError(f"observation lacks camera(s) {missing}; the policy needs {list(self.cameras)}")
+        return np.stack([decode_image(by_camera[c].jpeg, self.size) for c in self.cameras])
+
+    def infer(self, obs: Observation) -> np.ndarray:
+        return self.policy.act(self.images(obs), np.asarray(obs.state.tcp_pose), obs.state.gripper_width)

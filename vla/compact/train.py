@@ -1,0 +1,211 @@
+"""Behaviour cloning of the compact VLA on a built dataset (``selfvla dataset build``): L1 on the
+normalised action chunk (motion steps only), binary cross-entropy on the per-step stop label."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from schemas.messages import STOP_TOKEN
+from services.common.config import Frozen
+from vla.data.episode import CAMERAS, list_episodes, read_episode
+from vla.data.errors import DataError
+
+from .checkpoint import Checkpoint, Normalization
+from .features import decode_image, state_features, token_batch
+from .model import CompactVLA, ModelConfig, parameter_count
+
+ROLES = ("planner", "corrector", "e2e")
+
+
+class TrainConfig(Frozen):
+    steps: int = 4000
+    batch_size: int = 64
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    stop_weight: float = 1.0
+    validation_share: float = 0.05
+    seed: int = 0
+    threads: int = 2
+    log_every: int = 100
+
+
+@dataclass
+class Samples:
+    """Every frame of a dataset as arrays: images (N, cameras, S, S, 3) uint8, state (N, STATE_DIM),
+    chunk actions (N, steps, 7) and stop labels (N, steps), token ids (N, L), episode of each frame."""
+
+    images: np.ndarray
+    state: np.ndarray
+    actions: np.ndarray
+    stop: np.ndarray
+    text: np.ndarray
+    episode: np.ndarray
+    fps: float
+    tasks: list[str]
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+
+def chunk_targets(action: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 7) per-frame actions -> (N, steps, 7) chunks starting at each frame and (N, steps) stop
+    labels. Past the end: no motion, the last gripper value (the stop token stays the stop token)."""
+    n = len(action)
+    pad = np.repeat(action[-1:], steps, axis=0)
+    pad[:, :6] = 0.0
+    padded = np.concatenate([action, pad])
+    chunks = np.stack([padded[k: k + steps] for k in range(n)])
+    return chunks, chunks[:, :, 6] == STOP_TOKEN
+
+
+def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = True) -> Samples:
+    found = [(d, p) for d in map(Path, data_dirs) for _, p in list_episodes(d)]
+    if not found:
+        raise DataError(f"no dataset episodes in {[str(d) for d in data_dirs]}")
+    if not set(model.cameras) <= set(CAMERAS):
+        raise DataError(f"cameras {model.cameras} not in the recordings' {CAMERAS}")
+    parts: dict[str, list] = {k: [] for k in ("images", "state", "actions", "stop", "instruction", "episode")}
+    fps, tasks = set(), set()
+    for index, (_, path) in enumerate(tqdm(found, desc="load", unit="ep", disable=not progress)):
+        ep = read_episode(path)
+        f = ep.frames
+        fps.add(float(ep.meta["fps"]))
+        tasks.add(ep.meta.get("task", "?"))
+        imgs = np.stack([np.stack([decode_image(j, model.image_size) for j in ep.images[cam]]) for cam in model.cameras], axis=1)
+        chunks, stop = chunk_targets(f["action"], model.chunk_steps)
+        parts["images"].append(imgs)
+        parts["state"].append(state_features(f["tcp"], f["gripper_width"]))
+        parts["actions"].append(chunks.astype(np.float32))
+        parts["stop"].append(stop)
+        parts["instruction"] += [ep.meta["instruction"]] * len(ep)
+        parts["episode"].append(np.full(len(ep), index))
+    if len(fps) != 1:
+        raise DataError(f"datasets at different rates {sorted(fps)}: train one rate at a time")
+    return Samples(np.concatenate(parts["images"]), np.concatenate(parts["state"]), np.concatenate(parts["actions"]),
+                   np.concatenate(parts["stop"]), token_batch(parts["instruction"], model.text_buckets),
+                   np.concatenate(parts["episode"]), fps.pop(), sorted(tasks))
+
+
+def normalization(samples: Samples, index: np.ndarray) -> Normalization:
+    state = samples.state[index]
+    moving = samples.actions[index][~samples.stop[index]]  # (M, 7) motion steps
+    floor = np.array([1e-4] * 6 + [1e-2], dtype=np.float32)
+    return Normalization(state.mean(0), np.maximum(state.std(0), 1e-3), moving.mean(0),
+                         np.maximum(moving.std(0), floor))
+
+
+def data_hash(data_dirs: list[Path]) -> str:
+    h = hashlib.sha256()
+    for d in map(Path, data_dirs):
+        for _, path in list_episodes(d):
+            for name in ("frames.npz", "meta.json"):
+                h.update((path / name).read_bytes())
+    return h.hexdigest()
+
+
+def split_episodes(samples: Samples, share: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    episodes = np.unique(samples.episode)
+    n_val = 0 if len(episodes) < 2 or share <= 0 else min(max(1, round(share * len(episodes))), len(episodes) - 1)
+    held = np.random.default_rng(seed).choice(episodes, size=n_val, replace=False)
+    val = np.isin(samples.episode, held)
+    return np.flatnonzero(~val), np.flatnonzero(val)
+
+
+class _Batches:
+    def __init__(self, samples: Samples, norm: Normalization):
+        self.s = samples
+        self.state = (samples.state - norm.state_mean) / norm.state_std
+        self.actions = (samples.actions - norm.action_mean) / norm.action_std
+
+    def get(self, idx: np.ndarray):
+        s = self.s
+        images = torch.from_numpy(s.images[idx]).permute(0, 1, 4, 2, 3).float() / 255.0
+        return (images, torch.from_numpy(self.state[idx]), torch.from_numpy(s.text[idx]),
+                torch.from_numpy(self.actions[idx]), torch.from_numpy(s.stop[idx]))
+
+
+def losses(model: CompactVLA, batch, stop_weight: float) -> tuple[torch.Tensor, dict]:
+    images, state, text, target, stop = batch
+    actions, logits = model(images, state, text)
+    motion = (~stop).unsqueeze(-1).float()
+    l1 = ((actions - target).abs() * motion).sum() / (motion.sum() * actions.shape[-1]).clamp(min=1.0)
+    bce = nn.functional.binary_cross_entropy_with_logits(logits, stop.float())
+    return l1 + stop_weight * bce, {"l1": l1.item(), "bce": bce.item()}
+
+
+@torch.no_grad()
+def evaluate(model: CompactVLA, batches: _Batches, index: np.ndarray, config: TrainConfig) -> dict:
+    model.eval()
+    tot = {"l1": 0.0, "bce": 0.0, "stop_accuracy": 0.0}
+    n = 0
+    for start in range(0, len(index), 256):
+        idx = index[start: start + 256]
+        batch = batches.get(idx)
+        _, parts = losses(model, batch, config.stop_weight)
+        _, logits = model(*batch[:3])
+        acc = float(((logits > 0) == batch[4]).float().mean())
+        for k, v in (*parts.items(), ("stop_accuracy", acc)):
+            tot[k] += v * len(idx)
+        n += len(idx)
+    model.train()
+    return {k: round(v / max(n, 1), 5) for k, v in tot.items()}
+
+
+def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: ModelConfig = ModelConfig(),
+          config: TrainConfig = TrainConfig(), progress: bool = True, command: str = "") -> dict:
+    if role not in ROLES:
+        raise DataError(f"role must be one of {ROLES}, not {role!r}")
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(config.threads)
+    samples = load_samples(data_dirs, model_config, progress)
+    if abs(samples.fps - hz) > 1e-6:
+        raise DataError(f"the data is at {samples.fps:g} Hz, not the {hz:g} Hz asked for")
+    train_idx, val_idx = split_episodes(samples, config.validation_share, config.seed)
+    norm = normalization(samples, train_idx)
+    batches = _Batches(samples, norm)
+    model = CompactVLA(model_config)
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
+    rng = np.random.default_rng(config.seed)
+    log_path = Path(out).with_suffix(".train.jsonl")
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    history, t0 = [], time.perf_counter()
+    with log_path.open("w") as log, tqdm(range(config.steps), desc=f"train {role} {hz:g} Hz", unit="step",
+                                         disable=not progress) as bar:
+        for step in bar:
+            batch = batches.get(rng.choice(train_idx, config.batch_size))
+            loss, parts = losses(model, batch, config.stop_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
+                row = {"step": step + 1, "loss": round(float(loss), 5), **{k: round(v, 5) for k, v in parts.items()},
+                       "lr": sched.get_last_lr()[0], "elapsed_s": round(time.perf_counter() - t0, 1)}
+                if len(val_idx) and ((step + 1) % (config.log_every * 10) == 0 or step + 1 == config.steps):
+                    row["val"] = evaluate(model, batches, val_idx, config)
+                log.write(json.dumps(row) + "\n")
+                log.flush()
+                history.append(row)
+                bar.set_postfix(loss=f"{float(loss):.4f}", bce=f"{parts['bce']:.4f}")
+    metrics = history[-1] if history else {}
+    meta = {"train_config": config.model_dump(mode="json"), "data": [str(d) for d in data_dirs],
+            "data_hash": data_hash(data_dirs), "frames": len(samples), "train_frames": int(len(train_idx)),
+            "val_frames": int(len(val_idx)), "tasks": samples.tasks, "parameters": parameter_count(model),
+            "metrics": metrics, "train_seconds": round(time.perf_counter() - t0, 1), "command": command,
+            "torch": str(torch.__version__)}
+    state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+    path = Checkpoint(model_config, norm, state, role, hz, meta).save(out)
+    return {"checkpoint": str(path), "size_bytes": path.stat().st_size, "log": str(log_path),
+            **{k: meta[k] for k in ("frames", "parameters", "train_seconds", "metrics", "data_hash")}}
