@@ -52,6 +52,10 @@ def _cmd_bench(args) -> int:
         from selfvla import bench_sim
 
         result = {"speed": bench_sim.speed(), "drop_monitor": bench_sim.drop_latency()}
+    elif args.what == "policy":
+        from vla.compact.probe import approach_probe
+
+        result = approach_probe(args.checkpoint, args.task, args.trials, args.seed)
     elif args.what == "loop":
         from selfvla.bench_loop import bench_loop
 
@@ -216,7 +220,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.set_defaults(fn=_cmd_train)
     bench = sub.add_parser("bench", help="benchmarks that print numbers")
-    bench.add_argument("what", choices=["codec", "bus", "sim", "loop"])
+    bench.add_argument("what", choices=["codec", "bus", "sim", "loop", "policy"])
+    bench.add_argument("--checkpoint", default="planner_10hz", help="`bench policy`: planner checkpoint (file or shipped name)")
+    bench.add_argument("--task", choices=["cpu", "ram"], default="ram", help="`bench policy`: task")
+    bench.add_argument("--trials", type=int, default=10, help="`bench policy`: held-out approaches")
+    bench.add_argument("--seed", type=int, default=0, help="`bench policy`: draws the placements")
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop`")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(fn=_cmd_bench)

@@ -212,7 +212,7 @@ class BridgeService(Service):
             return  # nobody listens: skip the rendering
         self._obs_seq += 1
         cams = self.config.cameras
-        images = [_jpeg(name, self.sim.render(name, cams.width, cams.height), cams.jpeg_quality)
+        images = [camera_image(name, self.sim.render(name, cams.width, cams.height), cams.jpeg_quality)
                   for name in cams.names]
         obs = Observation(t=self.core.robot.time, seq=self._obs_seq, state=self.core.state(), images=images)
         self._obs_pub.put(codec.encode(obs))
@@ -260,7 +260,7 @@ def truth_message(sim, seq: int) -> GroundTruth:
         grasp_pose=np.asarray(sim.grasp_pose()).tolist())
 
 
-def _jpeg(camera: str, rgb: np.ndarray, quality: int) -> CameraImage:
+def camera_image(camera: str, rgb: np.ndarray, quality: int) -> CameraImage:
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
     if not ok:
         raise RuntimeError("JPEG encoding failed")

@@ -137,3 +137,18 @@ def test_the_stop_logit_becomes_the_stop_token_in_the_gripper_dimension(trained)
     chunk = policy.act(images, np.array([0.1, -0.4, 0.2, np.pi, 0, 0]), 0.08)
     assert len(chunk) == 3 and chunk[2, 6] == STOP_TOKEN and np.all(chunk[2, :6] == 0)
     assert np.all(chunk[:2, 6] <= 1.0)
+
+
+def test_the_policy_service_config_names_its_checkpoint_clearly(trained):
+    from vla.checkpoints import resolve_checkpoint
+    from vla.policy_service import PolicyServiceConfig, make_backend, make_e2e_backend
+
+    with pytest.raises(ConfigError, match="needs a checkpoint"):
+        make_backend("planner", PolicyServiceConfig(backend="torch"))
+    with pytest.raises(ConfigError, match="not one of the shipped"):
+        resolve_checkpoint("no_such_checkpoint")
+    config = PolicyServiceConfig(backend="torch", checkpoint=str(trained[3]))
+    assert make_backend("planner", config).name == "torch"
+    assert make_e2e_backend("planner", config) is None  # no e2e checkpoint configured
+    with pytest.raises(ConfigError, match="planner role, not e2e"):
+        make_e2e_backend("planner", config.model_copy(update={"e2e_checkpoint": str(trained[3])}))

@@ -28,9 +28,14 @@ class ScriptedConfig(Frozen):
     angular_speed: float = 0.8
     # Slower speed for the last centimetres (m/s) and the distance where it starts (m).
     fine_speed: float = 0.03
+    # Deceleration toward each goal (m/s^2): the hand slows down instead of stopping dead.
+    decel: float = 0.25
     fine_distance: float = 0.02
     # Height of the via point above the target (m).
     via_height: float = 0.06
+    # The via point counts as passed within this distance (m): the hand turns toward the target
+    # without stopping there.
+    via_radius: float = 0.03
     # Stop when within these errors of the target (m, rad).
     stop_tolerance_m: float = 0.0008
     stop_tolerance_rad: float = 0.01
@@ -100,7 +105,7 @@ class ScriptedPlanner:
         target = self._target()
         via = target.copy()
         via[2] += c.via_height
-        if not self._via_reached and error(tcp, via)[0] < 0.01:
+        if not self._via_reached and error(tcp, via)[0] < c.via_radius:
             self._via_reached = True
         aim = target if self._via_reached else via
         pos_err, rot_err = error(tcp, target)
@@ -108,7 +113,7 @@ class ScriptedPlanner:
             return np.array([[0, 0, 0, 0, 0, 0, STOP_TOKEN]], dtype=float)
         speed = c.fine_speed if self._via_reached and pos_err < c.fine_distance else c.speed
         chunk = chunk_toward(tcp, aim, c.chunk_steps, speed * c.step_dt, c.angular_speed * c.step_dt,
-                             obs.state.gripper_command, self._wander(tcp, aim, obs.t))
+                             obs.state.gripper_command, self._wander(tcp, aim, obs.t), c.decel * c.step_dt**2)
         if c.noise_m > 0.0:
             fade = min(1.0, pos_err / c.noise_fade_distance)
             chunk[:, :3] += self._rng.normal(0.0, c.noise_m * fade, (len(chunk), 3))
@@ -180,7 +185,7 @@ class ScriptedCorrector:
     def _chunk(self, tcp, target, gripper, speed=None) -> np.ndarray:
         c = self.config
         return chunk_toward(tcp, target, c.chunk_steps, (speed or c.speed) * c.step_dt,
-                            c.angular_speed * c.step_dt, gripper)
+                            c.angular_speed * c.step_dt, gripper, brake_step_m=c.decel * c.step_dt**2)
 
     def _hold_still(self, gripper: float) -> np.ndarray:
         return np.tile(np.array([0, 0, 0, 0, 0, 0, gripper], dtype=float), (self.config.chunk_steps, 1))

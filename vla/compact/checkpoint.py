@@ -58,7 +58,10 @@ class Checkpoint:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"checkpoint {path} does not exist")
-        raw = torch.load(path, map_location="cpu", weights_only=True)
+        try:
+            raw = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # a truncated file, a foreign pickle: all the same to the caller
+            raise ConfigError(f"{path} is not a loadable {FORMAT} checkpoint: {str(exc).splitlines()[0]}") from None
         if not isinstance(raw, dict) or raw.get("format") != FORMAT:
             raise ConfigError(f"{path} is not a {FORMAT} checkpoint")
         return cls(ModelConfig(**raw["model_config"]), Normalization.from_dict(raw["norm"]), raw["state_dict"],

@@ -191,14 +191,14 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
             opt.step()
             sched.step()
             if (step + 1) % config.log_every == 0 or step + 1 == config.steps:
-                row = {"step": step + 1, "loss": round(float(loss), 5), **{k: round(v, 5) for k, v in parts.items()},
+                row = {"step": step + 1, "loss": round(loss.item(), 5), **{k: round(v, 5) for k, v in parts.items()},
                        "lr": sched.get_last_lr()[0], "elapsed_s": round(time.perf_counter() - t0, 1)}
                 if len(val_idx) and ((step + 1) % (config.log_every * 10) == 0 or step + 1 == config.steps):
                     row["val"] = evaluate(model, batches, val_idx, config)
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 history.append(row)
-                bar.set_postfix(loss=f"{float(loss):.4f}", bce=f"{parts['bce']:.4f}")
+                bar.set_postfix(loss=f"{loss.item():.4f}", bce=f"{parts['bce']:.4f}")
     metrics = history[-1] if history else {}
     meta = {"train_config": config.model_dump(mode="json"), "data": [str(d) for d in data_dirs],
             "data_hash": data_hash(data_dirs), "frames": len(samples), "train_frames": int(len(train_idx)),

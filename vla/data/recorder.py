@@ -87,14 +87,16 @@ class _Frames:
                                                       "cmd_pose", "phase", "segment")}
         self.images: dict[str, list[bytes]] = {c: [] for c in CAMERAS}
 
-    def add(self, cell, phase: str, segment: str, config: RecordConfig) -> None:
+    def add(self, cell, commanded: np.ndarray | None, phase: str, segment: str, config: RecordConfig) -> None:
         r = self.rows
         r["t"].append(cell.time)
         r["joints"].append(cell.joint_positions())
         r["tcp"].append(cell.tcp_pose())
         r["gripper_width"].append(cell.gripper_width())
         r["gripper_command"].append(cell.gripper_command())
-        r["cmd_pose"].append(cell.commanded_tcp_pose())
+        # What was commanded (a servo chunk's reference, or the path setpoint), not the tracking filter's
+        # output: the labels are the operator's intent, as a teleoperator's recorded commands are.
+        r["cmd_pose"].append(cell.commanded_tcp_pose() if commanded is None else commanded)
         r["phase"].append(PHASES.index(phase))
         r["segment"].append(SEGMENTS.index(segment))
         for cam in CAMERAS:
@@ -206,7 +208,7 @@ class _Run:
                 self.after_skill_update()
             if out.obs_due and not self.ended:
                 segment = self.execution.current.phase if self.execution is not None and self.execution.active else "none"
-                self.frames.add(self.cell, self.phase, segment, self.config)
+                self.frames.add(self.cell, self.core.executor.commanded_pose(), self.phase, segment, self.config)
             if self.policy is not None and self.policy_due():
                 self.policy_tick()
             if self.cell.time - t0 > self.config.max_time_s and not self.ended:

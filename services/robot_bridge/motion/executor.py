@@ -75,6 +75,13 @@ class MotionExecutor:
         """True while servo chunks drive the arm: the watchdog must see fresh commands."""
         return self._servo is not None and not self._stopping
 
+    def commanded_pose(self) -> np.ndarray | None:
+        """Where the commands aim now: a servo chunk's open-loop reference (what the policy asked for,
+        before the jerk-limited tracking), otherwise the setpoint. None before the first reset."""
+        if self.servo_active:
+            return self._servo.reference_pose()
+        return None if self._pose is None else self._pose.copy()
+
     def reset(self, pose: np.ndarray) -> None:
         """Forget every command and hold ``pose`` (6,)."""
         self.stop(controlled=False)

@@ -1,0 +1,86 @@
+"""``selfvla bench policy``: a planner checkpoint's inference latency and where it stops, in process.
+
+Approaches on held-out placements drive the simulated cell's bridge core directly (no bus: this
+measures the policy, not the wiring), with observations rendered and JPEG-encoded as the bridge
+publishes them. Ground truth is read only to score the stop pose, never handed to the policy."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from schemas.messages import Mode, ModeAnnouncement, Observation, ServoChunk
+from services.robot_bridge.service import BridgeConfig, camera_image
+from services.robot_bridge.sim import placements
+from vla.backends.scripted_motion import error
+from vla.backends.torch_policy import TorchBackend
+from vla.checkpoints import resolve_checkpoint
+from vla.data.recorder import INSTRUCTIONS, EpisodeRecorder, RecordConfig
+from vla.runtime import ChunkRunner, RuntimeConfig
+
+
+def _percentiles(x) -> dict:
+    x = np.asarray(x, dtype=float)
+    if len(x) == 0:
+        return {}
+    return {"p50": round(float(np.percentile(x, 50)), 3), "p90": round(float(np.percentile(x, 90)), 3),
+            "max": round(float(x.max()), 3)}
+
+
+def approach_probe(checkpoint: str, task: str, trials: int, seed: int, max_time_s: float = 25.0,
+                   progress: bool = True) -> dict:
+    backend = TorchBackend(resolve_checkpoint(checkpoint), "planner", _hz(checkpoint))
+    runner = ChunkRunner(backend, RuntimeConfig(rate_hz=backend.policy.checkpoint.hz, execute_steps=backend.chunk_steps))
+    cams = BridgeConfig().cameras
+    rec = EpisodeRecorder(RecordConfig(fps=backend.policy.checkpoint.hz))
+    cell, core = rec.cell, rec.core
+    rng = np.random.default_rng(seed)
+    rows, latencies = [], []
+    try:
+        for s in tqdm(rng.choice(2**31 - 1, size=trials, replace=False), desc=f"approach {task}", unit="ep",
+                      disable=not progress):
+            cell.reset(task, placements.sample("test", int(s)))
+            core.reset_robot()
+            epoch = core.authority.epoch + 1
+            core.update_mode(ModeAnnouncement(mode=Mode.PLANNER, epoch=epoch, controller="planner", t=cell.time))
+            runner.start(task, INSTRUCTIONS[task], cell.time)
+            t0, seq, stopped, next_t = cell.time, 0, False, cell.time
+            while cell.time - t0 < max_time_s:
+                core.step()
+                if cell.time + 1e-6 < next_t and core.moving:
+                    continue
+                seq += 1
+                images = [camera_image(n, cell.render(n, cams.width, cams.height), cams.jpeg_quality) for n in cams.names]
+                obs = Observation(t=cell.time, seq=seq, state=core.state(), images=images)
+                start = time.perf_counter()
+                decision = runner.act(obs)
+                latencies.append((time.perf_counter() - start) * 1000.0)
+                if decision.stop:
+                    stopped = True
+                    break
+                if decision.steps is not None:
+                    next_t = cell.time + len(decision.steps) * runner.step_dt
+                    core.servo(ServoChunk(source="planner", epoch=epoch, obs_seq=seq, dt=runner.step_dt,
+                                          steps=decision.steps.tolist()))
+            pos, rot = error(cell.tcp_pose(), np.asarray(cell.pregrasp_pose()))
+            tol = cell.task.tolerance
+            rows.append({"seed": int(s), "stopped": stopped, "error_mm": round(pos * 1000, 2),
+                         "error_deg": round(float(np.rad2deg(rot)), 2), "time_s": round(cell.time - t0, 2),
+                         "in_region": bool(stopped and pos * 1000 <= tol.position_mm and np.rad2deg(rot) <= tol.yaw_deg)})
+    finally:
+        rec.close()
+    stops = [r for r in rows if r["stopped"]]
+    return {"checkpoint": checkpoint, "task": task, "trials": trials, "stopped": len(stops),
+            "in_region": sum(r["in_region"] for r in rows),
+            "tolerance": {"mm": cell.task.tolerance.position_mm, "deg": cell.task.tolerance.yaw_deg},
+            "error_mm": _percentiles([r["error_mm"] for r in stops]),
+            "error_deg": _percentiles([r["error_deg"] for r in stops]),
+            "inference_ms": _percentiles(latencies), "episodes": rows}
+
+
+def _hz(checkpoint: str) -> float:
+    from vla.compact.checkpoint import Checkpoint
+
+    return Checkpoint.load(resolve_checkpoint(checkpoint)).hz
