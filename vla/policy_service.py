@@ -124,5 +124,5 @@ class PolicyService(Service):
     def status_extra(self) -> dict[str, Any]:
         return {"role": self.role, "backend": self.config.backend, "in_control": self.in_control,
                 "checkpoint": self.config.checkpoint, "e2e_checkpoint": self.config.e2e_checkpoint,
-                "chunks_sent": self.chunks_sent, "stopped": self.runner.stopped,
+                "chunks_sent": self.chunks_sent, "clamped_steps": self.runner.clamped_steps, "stopped": self.runner.stopped,
                 "mode": self.mode.mode.value if self.mode else None}

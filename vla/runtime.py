@@ -20,6 +20,10 @@ class RuntimeConfig(Frozen):
     execute_steps: int = 4
     # A decoded gripper value at or above this is the stop token (255 nominal; regression heads drift).
     stop_threshold: float = 200.0
+    # A step faster than these is scaled down before it is sent (m/s, rad/s): a learned policy's
+    # outlier stays inside the bridge's limits (0.25 m/s) instead of being refused there.
+    max_speed: float = 0.2
+    max_angular_speed: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -35,6 +39,7 @@ class ChunkRunner:
         self.config = config
         self._next_t = 0.0
         self.stopped = False
+        self.clamped_steps = 0
 
     @property
     def step_dt(self) -> float:
@@ -51,10 +56,25 @@ class ChunkRunner:
             return False
         return obs.t + 1e-6 >= self._next_t or obs.state.motion == "idle"
 
+    def _clamped(self, steps: np.ndarray) -> np.ndarray:
+        if len(steps) == 0:
+            return steps
+        dt = self.step_dt
+        lin = np.linalg.norm(steps[:, :3], axis=1) / dt
+        ang = np.linalg.norm(steps[:, 3:6], axis=1) / dt
+        scale = np.minimum(1.0, np.minimum(self.config.max_speed / np.maximum(lin, 1e-12),
+                                           self.config.max_angular_speed / np.maximum(ang, 1e-12)))
+        if np.all(scale >= 1.0):
+            return steps
+        self.clamped_steps += int(np.sum(scale < 1.0))
+        out = steps.copy()
+        out[:, :6] *= scale[:, None]
+        return out
+
     def act(self, obs: Observation) -> Decision:
         chunk = np.asarray(self.backend.infer(obs), dtype=float).reshape(-1, 7)
         decoded = decode_chunk(chunk, StopTokenConfig(self.config.stop_threshold))
-        executable = decoded.steps[: self.config.execute_steps]
+        executable = self._clamped(decoded.steps[: self.config.execute_steps])
         if decoded.stopped and len(executable) == 0:
             self.stopped = True
             return Decision(None, True, decoded.stop_value)

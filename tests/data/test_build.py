@@ -24,7 +24,7 @@ def synthetic(phases, segments=None, seed=0, follow=True) -> Episode:
     grip = (rng.uniform(size=n) > 0.5).astype(float)
     frames = {"t": np.arange(n) / 30.0, "joints": rng.normal(size=(n, 6)), "tcp": tcp,
               "gripper_width": rng.uniform(0, 0.085, n), "gripper_command": grip, "cmd_pose": cmd,
-              "action": actions_from(tcp, cmd, grip),
+              "action": actions_from(cmd, grip),
               "phase": np.array([PHASES.index(p) for p in phases], np.int8),
               "segment": np.array([SEGMENTS.index(s) for s in (segments or ["none"] * n)], np.int8)}
     images = {c: [bytes([i % 256]) * 4 for i in range(n)] for c in ("wrist", "side")}
@@ -64,31 +64,33 @@ def test_datasets_split_by_phase():
 
 @settings(max_examples=40, deadline=None)
 @given(n=st.integers(1, 40), factor=st.integers(1, 5), seed=st.integers(0, 10_000), follow=st.booleans())
-def test_downsampled_action_reaches_the_target_of_the_window_end(n, factor, seed, follow):
+def test_downsampled_action_is_the_commanded_motion_over_its_window(n, factor, seed, follow):
     ep = synthetic(["approach"] * n, seed=seed, follow=follow)
     out = downsample(ep, factor)
     keep = np.arange(0, n, factor)
     assert len(out) == len(keep)
     for i, k in enumerate(keep):
-        last = min(k + factor, n) - 1
-        target = P.apply_delta(ep.frames["tcp"][last], ep.frames["action"][last, :6])
-        reached = P.apply_delta(out.frames["tcp"][i], out.frames["action"][i, :6])
+        end = min(k + factor, n - 1)
+        reached = P.apply_delta(ep.frames["cmd_pose"][k], out.frames["action"][i, :6])
+        target = ep.frames["cmd_pose"][end]
         assert np.allclose(reached[:3], target[:3], atol=1e-9)
         assert np.allclose(P.delta_between(reached, target)[3:], 0.0, atol=1e-9)
-        assert out.frames["action"][i, 6] == ep.frames["action"][last, 6]
+        assert out.frames["action"][i, 6] == ep.frames["action"][min(k + factor, n) - 1, 6]
     assert out.meta["fps"] == 30.0 / factor
 
 
 @settings(max_examples=30, deadline=None)
-@given(n=st.integers(2, 30), factor=st.integers(2, 4), seed=st.integers(0, 10_000))
-def test_downsampling_composes_the_deltas_when_the_tcp_follows(n, factor, seed):
-    ep = synthetic(["approach"] * n, seed=seed, follow=True)
+@given(n=st.integers(2, 30), factor=st.integers(2, 4), seed=st.integers(0, 10_000), follow=st.booleans())
+def test_downsampling_composes_the_per_frame_increments(n, factor, seed, follow):
+    ep = synthetic(["approach"] * n, seed=seed, follow=follow)
     out = downsample(ep, factor)
     for i, k in enumerate(range(0, n, factor)):
-        pose = ep.frames["tcp"][k]
+        pose = ep.frames["cmd_pose"][k]
         for j in range(k, min(k + factor, n)):
             pose = P.apply_delta(pose, ep.frames["action"][j, :6])
-        assert np.allclose(P.apply_delta(out.frames["tcp"][i], out.frames["action"][i, :6])[:3], pose[:3], atol=1e-9)
+        reached = P.apply_delta(ep.frames["cmd_pose"][k], out.frames["action"][i, :6])
+        assert np.allclose(reached[:3], pose[:3], atol=1e-9)
+        assert np.allclose(P.delta_between(reached, pose)[3:], 0.0, atol=1e-9)
 
 
 def test_statistics_exclude_the_stop_token_from_the_gripper():

@@ -24,7 +24,7 @@ class ScriptedConfig(Frozen):
     # Steps per chunk.
     chunk_steps: int = 4
     # Approach speed (m/s) and angular speed (rad/s) of the operator's hand.
-    speed: float = 0.15
+    speed: float = 0.1
     angular_speed: float = 0.8
     # Slower speed for the last centimetres (m/s) and the distance where it starts (m).
     fine_speed: float = 0.03

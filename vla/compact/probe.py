@@ -12,6 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from schemas.messages import Mode, ModeAnnouncement, Observation, ServoChunk
+from services.robot_bridge.core import CommandRefused
 from services.robot_bridge.service import BridgeConfig, camera_image
 from services.robot_bridge.sim import placements
 from vla.backends.scripted_motion import error
@@ -37,7 +38,7 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, max_time_
     rec = EpisodeRecorder(RecordConfig(fps=backend.policy.checkpoint.hz))
     cell, core = rec.cell, rec.core
     rng = np.random.default_rng(seed)
-    rows, latencies = [], []
+    rows, latencies, refused = [], [], 0
     try:
         for s in tqdm(rng.choice(2**31 - 1, size=trials, replace=False), desc=f"approach {task}", unit="ep",
                       disable=not progress):
@@ -62,8 +63,11 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, max_time_
                     break
                 if decision.steps is not None:
                     next_t = cell.time + len(decision.steps) * runner.step_dt
-                    core.servo(ServoChunk(source="planner", epoch=epoch, obs_seq=seq, dt=runner.step_dt,
-                                          steps=decision.steps.tolist()))
+                    try:
+                        core.servo(ServoChunk(source="planner", epoch=epoch, obs_seq=seq, dt=runner.step_dt,
+                                              steps=decision.steps.tolist()))
+                    except CommandRefused:
+                        refused += 1
             pos, rot = error(cell.tcp_pose(), np.asarray(cell.pregrasp_pose()))
             tol = cell.task.tolerance
             rows.append({"seed": int(s), "stopped": stopped, "error_mm": round(pos * 1000, 2),
@@ -77,7 +81,8 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, max_time_
             "tolerance": {"mm": cell.task.tolerance.position_mm, "deg": cell.task.tolerance.yaw_deg},
             "error_mm": _percentiles([r["error_mm"] for r in stops]),
             "error_deg": _percentiles([r["error_deg"] for r in stops]),
-            "inference_ms": _percentiles(latencies), "episodes": rows}
+            "inference_ms": _percentiles(latencies), "refused_chunks": refused, "clamped_steps": runner.clamped_steps,
+            "episodes": rows}
 
 
 def _hz(checkpoint: str) -> float:

@@ -6,7 +6,7 @@
 - e2e: full episodes, no stop frames.
 Each at the recording rate (30 Hz) and downsampled (10 Hz). The stop action: three consecutive frames
 repeating the segment's last observation, with zero delta motion and gripper STOP_TOKEN. Downsampling
-keeps every ``factor``-th frame and re-accumulates its action over the skipped frames.
+keeps every ``factor``-th frame and re-accumulates its action (commanded motion) over the skipped frames.
 """
 
 from __future__ import annotations
@@ -63,10 +63,9 @@ def with_stop(episode: Episode, n: int = STOP_FRAMES) -> Episode:
 
 
 def downsample(episode: Episode, factor: int) -> Episode:
-    """Keep frames 0, factor, 2 factor, ...; the action of kept frame k becomes the delta from its TCP to
-    the target of the last frame of its window [k, k + factor) (the target of an action is
-    ``apply_delta(tcp, action)``), with that frame's gripper command. Actions thus stay consistent:
-    when the TCP follows each target exactly, it is the composition of the window's deltas."""
+    """Keep frames 0, factor, 2 factor, ...; the action of kept frame k becomes the commanded motion over
+    its window, ``delta_between(cmd_k, cmd_end)`` with end = min(k + factor, N - 1) (the composition of
+    the window's per-frame increments), with the gripper command of the window's last frame."""
     if factor < 1:
         raise DataError(f"downsampling factor {factor} < 1")
     f = episode.frames
@@ -75,10 +74,8 @@ def downsample(episode: Episode, factor: int) -> Episode:
     out = episode.select(keep)
     action = np.zeros((len(keep), 7))
     for i, k in enumerate(keep):
-        last = min(k + factor, n) - 1
-        target = P.apply_delta(f["tcp"][last], f["action"][last, :6])
-        action[i, :6] = P.delta_between(f["tcp"][k], target)
-        action[i, 6] = f["action"][last, 6]
+        action[i, :6] = P.delta_between(f["cmd_pose"][k], f["cmd_pose"][min(k + factor, n - 1)])
+        action[i, 6] = f["action"][min(k + factor, n) - 1, 6]
     out.frames["action"] = action
     out.meta["fps"] = float(episode.meta.get("fps", 30.0)) / factor
     return out

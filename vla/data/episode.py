@@ -4,7 +4,8 @@ place with ``os.replace``, so a directory named ``episode_NNNNNN`` is always com
 
 Frame arrays (N frames):
   t (N,) s | joints (N, 6) rad | tcp (N, 6) UR pose | gripper_width (N,) m | gripper_command (N,) 0..1
-  cmd_pose (N, 6) commanded TCP target | action (N, 7) [base-frame delta to the next commanded target,
+  cmd_pose (N, 6) commanded TCP pose (servo reference or path setpoint) | action (N, 7) [base-frame
+  commanded motion to the next frame, delta_between(cmd_pose[k], cmd_pose[k+1]),
   gripper command] | phase (N,) int8 (PHASES) | segment (N,) int8 (SEGMENTS: skill path segment).
 """
 

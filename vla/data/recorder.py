@@ -105,18 +105,22 @@ class _Frames:
 
     def arrays(self) -> dict[str, np.ndarray]:
         f = {k: np.asarray(v, dtype=np.int8 if k in ("phase", "segment") else np.float64) for k, v in self.rows.items()}
-        f["action"] = actions_from(f["tcp"], f["cmd_pose"], f["gripper_command"])
+        f["action"] = actions_from(f["cmd_pose"], f["gripper_command"])
         return f
 
 
-def actions_from(tcp: np.ndarray, cmd_pose: np.ndarray, gripper_command: np.ndarray) -> np.ndarray:
-    """(N, 7): the base-frame delta from frame k's TCP to frame k+1's commanded target, and frame k+1's
-    gripper command (the last frame: to its own target)."""
-    n = len(tcp)
+def actions_from(cmd_pose: np.ndarray, gripper_command: np.ndarray) -> np.ndarray:
+    """(N, 7): the commanded motion from frame k to frame k+1, ``delta_between(cmd_k, cmd_k+1)`` in the
+    base frame, and frame k+1's gripper command (the last frame: no motion, its own command).
+
+    Increments of the commanded pose, not "from the measured TCP to the next target": the bridge chains
+    a chunk's steps from its own reference, so a chunk of these steps replays the demonstration; the
+    tracking lag between reference and TCP (~1 cm at speed) would otherwise be added to every step."""
+    n = len(cmd_pose)
     out = np.zeros((n, 7))
     for k in range(n):
         j = min(k + 1, n - 1)
-        out[k, :6] = P.delta_between(tcp[k], cmd_pose[j])
+        out[k, :6] = P.delta_between(cmd_pose[k], cmd_pose[j])
         out[k, 6] = gripper_command[j]
     return out
 
