@@ -30,7 +30,7 @@ def _percentiles(x) -> dict:
             "max": round(float(x.max()), 3)}
 
 
-def approach_probe(checkpoint: str, task: str, trials: int, seed: int, max_time_s: float = 25.0,
+def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: str = "test", max_time_s: float = 25.0,
                    progress: bool = True) -> dict:
     backend = TorchBackend(resolve_checkpoint(checkpoint), "planner", _hz(checkpoint))
     runner = ChunkRunner(backend, RuntimeConfig(rate_hz=backend.policy.checkpoint.hz, execute_steps=backend.chunk_steps))
@@ -42,7 +42,7 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, max_time_
     try:
         for s in tqdm(rng.choice(2**31 - 1, size=trials, replace=False), desc=f"approach {task}", unit="ep",
                       disable=not progress):
-            cell.reset(task, placements.sample("test", int(s)))
+            cell.reset(task, placements.sample(split, int(s)))
             core.reset_robot()
             epoch = core.authority.epoch + 1
             core.update_mode(ModeAnnouncement(mode=Mode.PLANNER, epoch=epoch, controller="planner", t=cell.time))
@@ -76,7 +76,7 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, max_time_
     finally:
         rec.close()
     stops = [r for r in rows if r["stopped"]]
-    return {"checkpoint": checkpoint, "task": task, "trials": trials, "stopped": len(stops),
+    return {"checkpoint": checkpoint, "task": task, "split": split, "trials": trials, "stopped": len(stops),
             "in_region": sum(r["in_region"] for r in rows),
             "tolerance": {"mm": cell.task.tolerance.position_mm, "deg": cell.task.tolerance.yaw_deg},
             "error_mm": _percentiles([r["error_mm"] for r in stops]),

@@ -111,6 +111,13 @@ def statistics(episodes: list[Episode]) -> dict:
     return stats
 
 
+def in_test_region(meta: dict) -> bool:
+    from services.robot_bridge.sim.placements import Placement, split_of
+
+    p = meta.get("placement")
+    return p is not None and split_of(Placement(x=p["x"], y=p["y"], yaw_deg=p["yaw_deg"])) == "test"
+
+
 def dataset_episodes(kind: str, raw: Episode) -> list[Episode]:
     """The dataset episodes of one raw episode (before downsampling; stop frames added here)."""
     if kind == "planner":
@@ -159,9 +166,12 @@ def _build_one(kind: str, hz: int, raws, dest: Path) -> BuiltDataset:
 
 
         shutil.rmtree(old)
-    index, written, frames = 0, [], 0
+    index, written, frames, held_out = 0, [], 0, 0
     for raw_dir, raw_index, path in raws:
         raw = read_episode(path)
+        if in_test_region(raw.meta):
+            held_out += 1  # recorded before the split moved, or by hand: never train on test placements
+            continue
         fps = float(raw.meta["fps"])
         factor = int(round(fps / hz))
         if factor < 1 or abs(fps / factor - hz) > 1e-6:
@@ -175,7 +185,7 @@ def _build_one(kind: str, hz: int, raws, dest: Path) -> BuiltDataset:
             written.append(Episode(ep.frames, {}, ep.meta))
             frames += len(ep)
             index += 1
-    info = {"kind": kind, "fps": hz, "episodes": index, "frames": frames, "stop_frames": STOP_FRAMES if kind != "e2e" else 0,
+    info = {"kind": kind, "fps": hz, "episodes": index, "frames": frames, "skipped_test_placements": held_out, "stop_frames": STOP_FRAMES if kind != "e2e" else 0,
             "state": ["x", "y", "z", "rx", "ry", "rz", "gripper_width"],
             "action": ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]}
     (dest / "info.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")

@@ -3,10 +3,13 @@
 Splits (disjoint by construction, checkable with :func:`split_of`):
 
 - ``paper8``: the 8 fixed training placements (like the paper's 8 board locations).
-- ``train``: position in ``TRAIN_BOX``, yaw within +-``TRAIN_YAW_DEG``.
-- ``test``: held out: either the yaw band ``TRAIN_YAW_DEG < |yaw| <= TEST_YAW_DEG`` anywhere in the
-  test box, or the position in the ring between ``TRAIN_BOX`` and ``TEST_BOX`` with any yaw up to
-  ``TEST_YAW_DEG``. A train sample never falls in the test region and vice versa.
+- ``train`` and ``test`` share one range: position in ``BOX``, yaw within +-``YAW_DEG``, cut into a
+  grid of ``CELLS`` cells over (x, y, yaw). Every third cell (by index sum) is held out for ``test``;
+  ``train`` is the rest. So a test placement differs from every training one in position and
+  orientation, as the paper's do, while lying inside the range the policies were trained on (a
+  policy is measured on placements it has not seen, not on extrapolation). Test samples also keep
+  ``PAPER8_CLEARANCE`` away from the 8 fixed placements. A train sample never falls in the test
+  region and vice versa.
 """
 
 from __future__ import annotations
@@ -21,11 +24,10 @@ from .errors import SimError
 Split = Literal["paper8", "train", "test"]
 
 # (x_min, x_max, y_min, y_max), base frame, metres.
-TRAIN_BOX = (0.02, 0.18, -0.52, -0.38)
-TEST_BOX = (-0.01, 0.21, -0.55, -0.35)
-TRAIN_YAW_DEG = 20.0
-TEST_YAW_DEG = 30.0
-_TEST_YAW_BAND_SHARE = 0.5  # share of test samples drawn from the yaw band (rest from the ring)
+BOX = (0.02, 0.18, -0.52, -0.38)
+YAW_DEG = 20.0
+CELLS = (4, 4, 4)  # x, y, yaw
+PAPER8_CLEARANCE = (0.01, 3.0)  # m, deg: test samples keep this far from the paper8 placements
 _PAPER8_XY = ((0.05, -0.41), (0.15, -0.41), (0.05, -0.49), (0.15, -0.49), (0.10, -0.45), (0.03, -0.45), (0.17, -0.45), (0.10, -0.51))
 _PAPER8_YAW = (0.0, 10.0, -10.0, 15.0, -15.0, 5.0, -5.0, 0.0)
 
@@ -48,12 +50,13 @@ def sample(split: Split, seed: int) -> Placement:
     """One reproducible placement of a split (``paper8`` cycles through the 8 fixed ones)."""
     if split == "paper8":
         return paper8()[seed % len(_PAPER8_XY)]
+    if split not in ("train", "test"):
+        raise SimError(f"unknown placement split {split!r}")
     rng = np.random.default_rng(seed)
-    if split == "train":
-        return Placement(x=rng.uniform(*TRAIN_BOX[:2]), y=rng.uniform(*TRAIN_BOX[2:]), yaw_deg=rng.uniform(-TRAIN_YAW_DEG, TRAIN_YAW_DEG))
-    if split == "test":
-        return _sample_test(rng)
-    raise SimError(f"unknown placement split {split!r}")
+    while True:  # rejection into the split's cells
+        p = Placement(x=rng.uniform(*BOX[:2]), y=rng.uniform(*BOX[2:]), yaw_deg=rng.uniform(-YAW_DEG, YAW_DEG))
+        if split_of(p) == split:
+            return p
 
 
 def sample_many(split: Split, n: int, seed: int) -> list[Placement]:
@@ -64,24 +67,19 @@ def split_of(placement: Placement) -> Split | None:
     """Which split's region the placement lies in (None: outside every region)."""
     if placement in paper8():
         return "paper8"
-    inside_train = _in_box(placement, TRAIN_BOX)
-    if inside_train and abs(placement.yaw_deg) <= TRAIN_YAW_DEG:
+    p = placement
+    if not (BOX[0] <= p.x <= BOX[1] and BOX[2] <= p.y <= BOX[3] and abs(p.yaw_deg) <= YAW_DEG):
+        return None
+    if _cell_index_sum(p) % 3 != 0:
         return "train"
-    if _in_box(placement, TEST_BOX) and abs(placement.yaw_deg) <= TEST_YAW_DEG:
-        return "test"
-    return None
+    near_paper8 = any(np.hypot(p.x - q.x, p.y - q.y) < PAPER8_CLEARANCE[0] and abs(p.yaw_deg - q.yaw_deg) < PAPER8_CLEARANCE[1]
+                      for q in paper8())
+    return None if near_paper8 else "test"
 
 
-def _sample_test(rng: np.random.Generator) -> Placement:
-    if rng.uniform() < _TEST_YAW_BAND_SHARE:
-        x, y = rng.uniform(*TEST_BOX[:2]), rng.uniform(*TEST_BOX[2:])
-        yaw = rng.choice([-1.0, 1.0]) * rng.uniform(TRAIN_YAW_DEG + 1.0, TEST_YAW_DEG)
-        return Placement(x=x, y=y, yaw_deg=yaw)
-    while True:  # rejection: inside the test box, outside the train box
-        x, y = rng.uniform(*TEST_BOX[:2]), rng.uniform(*TEST_BOX[2:])
-        if not _in_box(Placement(x=x, y=y, yaw_deg=0.0), TRAIN_BOX, margin=0.005):
-            return Placement(x=x, y=y, yaw_deg=rng.uniform(-TEST_YAW_DEG, TEST_YAW_DEG))
+def _cell_index_sum(p: Placement) -> int:
+    def index(v: float, lo: float, hi: float, n: int) -> int:
+        return min(int((v - lo) / (hi - lo) * n), n - 1)
 
-
-def _in_box(p: Placement, box: tuple[float, float, float, float], margin: float = 0.0) -> bool:
-    return box[0] - margin <= p.x <= box[1] + margin and box[2] - margin <= p.y <= box[3] + margin
+    nx, ny, nyaw = CELLS
+    return index(p.x, *BOX[:2], nx) + index(p.y, *BOX[2:], ny) + index(p.yaw_deg, -YAW_DEG, YAW_DEG, nyaw)
