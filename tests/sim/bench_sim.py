@@ -5,13 +5,25 @@
 Prints physics steps/s with and without contacts, render ms/frame per camera, size and mode, the
 reference skills' success on 20 held-out placements, and the pre-grasp tolerance found by scanning
 start offsets.
+
+The start-offset grid (the measurement behind ``Task.tolerance``) on its own:
+
+    MUJOCO_GL=egl .venv/bin/python -m tests.sim.bench_sim --grid cpu [--radius 3] [--yaw 3] [--workers 2]
+
+runs the reference skill from the pre-grasp pose offset by every (dx, dy, dyaw) in {-r, 0, r}^2 x
+{-a, 0, a} (dx, dy in the pre-grasp TCP frame, yaw about the tool axis; the corners lie r*sqrt(2) off),
+plus the pure offsets at 1.5 r along each axis, on paper8 placements and held-out ones, and prints one
+table row per offset: which stages succeeded on each placement (L lever unlocked, B bracket open,
+O component out of its seat, P placed in the tray; '.' where not).
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import mujoco
 
@@ -78,10 +90,66 @@ def tolerance_scan(cell: SimCell, task: str) -> dict:
     return result
 
 
+GRID_PLACEMENTS = (("paper8", 0), ("paper8", 3), ("paper8", 4), ("paper8", 7), ("test", 1000), ("test", 1003), ("test", 1007), ("test", 1012))
+STAGE_FLAGS = {"cpu": (("L", "lever_unlocked"), ("B", "bracket_open"), ("O", "component_out_of_seat"), ("P", "component_placed")),
+               "ram": (("O", "component_out_of_seat"), ("P", "component_placed"))}
+_GRID_CELL: SimCell | None = None
+
+
+def grid_offsets(radius_mm: float, yaw_deg: float) -> list[tuple[float, float, float]]:
+    """(dx mm, dy mm, dyaw deg): the 3 x 3 x 3 grid, then the pure offsets 1.5x further along each axis."""
+    grid = list(itertools.product((-radius_mm, 0.0, radius_mm), (-radius_mm, 0.0, radius_mm), (-yaw_deg, 0.0, yaw_deg)))
+    far = 1.5 * radius_mm, 1.5 * yaw_deg
+    axes = [(s * far[0], 0.0, 0.0) for s in (-1, 1)] + [(0.0, s * far[0], 0.0) for s in (-1, 1)] + [(0.0, 0.0, s * far[1]) for s in (-1, 1)]
+    return grid + axes
+
+
+def _grid_episode(job: tuple[str, str, int, tuple[float, float, float]]) -> str:
+    global _GRID_CELL
+    task, split, seed, (dx, dy, dyaw) = job
+    if _GRID_CELL is None:
+        _GRID_CELL = SimCell()
+    truth = run_episode(_GRID_CELL, task, PL.sample(split, seed), dx=dx * MM, dy=dy * MM, dyaw_deg=dyaw)
+    code = "".join(c if truth[k] else "." for c, k in STAGE_FLAGS[task])
+    return code if success(truth) == truth["component_placed"] else code + "!"
+
+
+def tolerance_grid(task: str, radius_mm: float, yaw_deg: float, placements=GRID_PLACEMENTS, workers: int = 1) -> dict:
+    """Success codes per (offset, placement) of the reference skill started off the pre-grasp pose."""
+    offsets = grid_offsets(radius_mm, yaw_deg)
+    jobs = [(task, split, seed, off) for off in offsets for split, seed in placements]
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            codes = list(pool.map(_grid_episode, jobs))
+    else:
+        codes = [_grid_episode(j) for j in jobs]
+    n = len(placements)
+    return {off: codes[i * n:(i + 1) * n] for i, off in enumerate(offsets)}
+
+
+def print_grid(task: str, table: dict, placements=GRID_PLACEMENTS) -> None:
+    full = "".join(c for c, _ in STAGE_FLAGS[task])
+    heads = [f"{split[:5]}{seed}" for split, seed in placements]
+    width = max(len(full), *(len(h) for h in heads))
+    print(f"{'dx mm':>6} {'dy mm':>6} {'yaw':>5}  " + " ".join(h.rjust(width) for h in heads) + "  ok")
+    for (dx, dy, dyaw), codes in table.items():
+        ok = sum(c == full for c in codes)
+        print(f"{dx:6.1f} {dy:6.1f} {dyaw:5.1f}  " + " ".join(c.rjust(width) for c in codes) + f"  {ok}/{len(codes)}")
+    total = sum(c == full for codes in table.values() for c in codes)
+    print(f"succeeded: {total}/{sum(len(c) for c in table.values())}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--quick", action="store_true", help="physics and rendering only")
+    parser.add_argument("--grid", choices=("cpu", "ram"), help="only the start-offset grid of this task")
+    parser.add_argument("--radius", type=float, default=3.0, help="grid offset, mm")
+    parser.add_argument("--yaw", type=float, default=3.0, help="grid yaw offset, deg")
+    parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
+    if args.grid:
+        print_grid(args.grid, tolerance_grid(args.grid, args.radius, args.yaw, workers=args.workers))
+        return
     cell = SimCell()
     report = {
         "steps_per_s_with_contacts": round(steps_per_second(cell, True)),
