@@ -12,6 +12,7 @@ from selfvla.bus_client import tool_session
 from selfvla.ctl import print_report, report_json, start_episode, wait_for_report
 from selfvla.procman import CellProcesses
 from services.common.config import default_config_path, load_config, write_derived_config
+from vla.checkpoints import SHIPPED_DIR
 
 # The shipped learned policies per rate (vla/checkpoints; `make checkpoints` rebuilds them).
 LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", "e2e": f"e2e_{hz}hz"} for hz in (10, 30)}
@@ -21,8 +22,9 @@ def policy_overrides(backend: str, hz: int, stop_offset_mm: float = 0.0, planner
     runtime = {"rate_hz": float(hz)}
     if backend == "torch":
         names = LEARNED[hz]
-        planner = {"backend": "torch", "runtime": runtime, "checkpoint": planner_checkpoint or names["planner"],
-                   "e2e_checkpoint": names["e2e"]}
+        planner = {"backend": "torch", "runtime": runtime, "checkpoint": planner_checkpoint or names["planner"]}
+        if (SHIPPED_DIR / f"{names['e2e']}.pt").is_file():
+            planner["e2e_checkpoint"] = names["e2e"]
         corrector = {"backend": "torch", "runtime": runtime, "checkpoint": names["corrector"]}
     else:
         planner = {"backend": backend, "runtime": runtime, "scripted": {"stop_offset_mm": stop_offset_mm}}

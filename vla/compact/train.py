@@ -33,6 +33,8 @@ class TrainConfig(Frozen):
     lr: float = 1e-3
     weight_decay: float = 1e-4
     stop_weight: float = 1.0
+    # Weight of the (rare: ~3 per episode) stop frames in the stop loss, so the stop fires at the goal.
+    stop_pos_weight: float = 3.0
     validation_share: float = 0.05
     seed: int = 0
     threads: int = 2
@@ -134,12 +136,13 @@ class _Batches:
                 torch.from_numpy(self.actions[idx]), torch.from_numpy(s.stop[idx]))
 
 
-def losses(model: CompactVLA, batch, stop_weight: float) -> tuple[torch.Tensor, dict]:
+def losses(model: CompactVLA, batch, stop_weight: float, stop_pos_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
     images, state, text, target, stop = batch
     actions, logits = model(images, state, text)
     motion = (~stop).unsqueeze(-1).float()
     l1 = ((actions - target).abs() * motion).sum() / (motion.sum() * actions.shape[-1]).clamp(min=1.0)
-    bce = nn.functional.binary_cross_entropy_with_logits(logits, stop.float())
+    bce = nn.functional.binary_cross_entropy_with_logits(logits, stop.float(),
+                                                         pos_weight=torch.tensor(stop_pos_weight))
     return l1 + stop_weight * bce, {"l1": l1.item(), "bce": bce.item()}
 
 
@@ -184,7 +187,7 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
                                          disable=not progress) as bar:
         for step in bar:
             batch = batches.get(rng.choice(train_idx, config.batch_size))
-            loss, parts = losses(model, batch, config.stop_weight)
+            loss, parts = losses(model, batch, config.stop_weight, config.stop_pos_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 1.0)

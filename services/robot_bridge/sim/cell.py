@@ -58,6 +58,7 @@ _RAY_MAX_HITS = 16
 _PAD_OVERHANG = 0.002  # a pad may overhang the part's end by this much (m)
 _GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried in order
 _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
+FAILURE_LIFT = 0.003  # m the closed-on component must rise before an induced grasp failure pushes it out
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
@@ -97,6 +98,7 @@ class SimCell:
         self._fail_next_grasp = False  # armed by induce_grasp_failure(), fires at the next close
         self._fail_every_grasp = False  # induce_grasp_failure(every=True): every close fails
         self._failure_pending = False  # the close happened: push the component out once it leaves its seat
+        self._failure_close_z = 0.0  # component height at that close
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -186,6 +188,7 @@ class SimCell:
         if (self._fail_next_grasp or self._fail_every_grasp) and command >= self.config.gripper_closed_command:
             self._fail_next_grasp = False
             self._failure_pending = True
+            self._failure_close_z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
         self._gripper_cmd = command
         self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
 
@@ -319,8 +322,16 @@ class SimCell:
         self._fail_next_grasp = True
         self._fail_every_grasp = every
 
+    def _failure_due(self) -> bool:
+        """The closed-on component is being lifted: out of its seat and risen above where it lay at the
+        close (a regrasp of a part already out of its seat fails on the lift, not at the close)."""
+        if not (self._failure_pending and self._task.out_of_seat(self.data)):
+            return False
+        z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
+        return z - self._failure_close_z > FAILURE_LIFT
+
     def _apply_pushes(self) -> None:
-        if self._failure_pending and self._task.out_of_seat(self.data):
+        if self._failure_due():
             self._failure_pending = False
             self.knock_out()
         xfrc = self.data.xfrc_applied
