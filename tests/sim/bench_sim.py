@@ -114,29 +114,43 @@ def _grid_episode(job: tuple[str, str, int, tuple[float, float, float]]) -> str:
     return code if success(truth) == truth["component_placed"] else code + "!"
 
 
-def tolerance_grid(task: str, radius_mm: float, yaw_deg: float, placements=GRID_PLACEMENTS, workers: int = 1) -> dict:
-    """Success codes per (offset, placement) of the reference skill started off the pre-grasp pose."""
+def tolerance_grid(task: str, radius_mm: float, yaw_deg: float, placements=GRID_PLACEMENTS, workers: int = 1, on_row=None) -> dict:
+    """Success codes per (offset, placement) of the reference skill started off the pre-grasp pose;
+    ``on_row(offset, codes)`` is called as each offset's row completes."""
     offsets = grid_offsets(radius_mm, yaw_deg)
     jobs = [(task, split, seed, off) for off in offsets for split, seed in placements]
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            codes = list(pool.map(_grid_episode, jobs))
-    else:
-        codes = [_grid_episode(j) for j in jobs]
-    n = len(placements)
-    return {off: codes[i * n:(i + 1) * n] for i, off in enumerate(offsets)}
+    n, table, row = len(placements), {}, []
+    pool = ProcessPoolExecutor(workers) if workers > 1 else None
+    try:
+        results = pool.map(_grid_episode, jobs) if pool else map(_grid_episode, jobs)
+        for i, code in enumerate(results):
+            row.append(code)
+            if len(row) == n:
+                off = offsets[i // n]
+                table[off], row = row, []
+                if on_row is not None:
+                    on_row(off, table[off])
+    finally:
+        if pool:
+            pool.shutdown()
+    return table
 
 
-def print_grid(task: str, table: dict, placements=GRID_PLACEMENTS) -> None:
+def print_grid(task: str, radius_mm: float, yaw_deg: float, placements=GRID_PLACEMENTS, workers: int = 1) -> dict:
     full = "".join(c for c, _ in STAGE_FLAGS[task])
     heads = [f"{split[:5]}{seed}" for split, seed in placements]
     width = max(len(full), *(len(h) for h in heads))
-    print(f"{'dx mm':>6} {'dy mm':>6} {'yaw':>5}  " + " ".join(h.rjust(width) for h in heads) + "  ok")
-    for (dx, dy, dyaw), codes in table.items():
+    print(f"{'dx mm':>6} {'dy mm':>6} {'yaw':>5}  " + " ".join(h.rjust(width) for h in heads) + "  ok", flush=True)
+
+    def row(off, codes):
+        dx, dy, dyaw = off
         ok = sum(c == full for c in codes)
-        print(f"{dx:6.1f} {dy:6.1f} {dyaw:5.1f}  " + " ".join(c.rjust(width) for c in codes) + f"  {ok}/{len(codes)}")
+        print(f"{dx:6.1f} {dy:6.1f} {dyaw:5.1f}  " + " ".join(c.rjust(width) for c in codes) + f"  {ok}/{len(codes)}", flush=True)
+
+    table = tolerance_grid(task, radius_mm, yaw_deg, placements, workers, on_row=row)
     total = sum(c == full for codes in table.values() for c in codes)
-    print(f"succeeded: {total}/{sum(len(c) for c in table.values())}")
+    print(f"succeeded: {total}/{sum(len(c) for c in table.values())}", flush=True)
+    return table
 
 
 def main() -> None:
@@ -148,7 +162,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1)
     args = parser.parse_args()
     if args.grid:
-        print_grid(args.grid, tolerance_grid(args.grid, args.radius, args.yaw, workers=args.workers))
+        print_grid(args.grid, args.radius, args.yaw, workers=args.workers)
         return
     cell = SimCell()
     report = {

@@ -119,7 +119,11 @@ FAST = dict(speed=0.25, accel=2.0, blend=0.002)
 class CpuTask(Task):
     name = "cpu"
     component_body = "cpu"
-    # Measured: `python -m tests.sim.bench_sim --grid cpu --radius 3 --yaw 3` (TABLE PENDING)
+    # Measured (`python -m tests.sim.bench_sim --grid cpu --radius 3 --yaw 3`), on paper8 0, 3, 4, 7 and
+    # held-out test 1000, 1003, 1007, 1012: every start in {-3, 0, 3} mm (dx) x {-3, 0, 3} mm (dy) x
+    # {-3, 0, 3} deg, i.e. up to 4.2 mm off on the diagonals, and each of dx, dy = +-4.5 mm and
+    # yaw = +-4.5 deg alone succeeds: 264/264 (lever unlocked, bracket open, CPU out and in the tray).
+    # From 10 mm off (+-x, +-y) it fails: a pad lands on a corner post or on the CPU's top.
     tolerance = PregraspTolerance(position_mm=3.0, yaw_deg=3.0)
 
     def build(self, spec: mujoco.MjSpec) -> None:
