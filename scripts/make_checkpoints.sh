@@ -1,34 +1,25 @@
 #!/usr/bin/env bash
-# Rebuild the shipped compact-VLA checkpoints (vla/checkpoints/*.pt) from scratch on a CPU machine:
-# record scripted demonstrations, build the paper's datasets, train every role at 10 and 30 Hz.
-# Usage: scripts/make_checkpoints.sh [WORKDIR]   (default .cache/checkpoints-work; resumable: rerun it)
+# Rebuild the shipped compact-VLA checkpoints (vla/checkpoints/*_10hz.pt) from scratch on a CPU machine,
+# with the settings and seeds that made them: record scripted demonstrations (random training
+# placements; the dataset build drops any that fall in the held-out cells), build the paper's datasets,
+# train each role. Resumable: rerun it and finished recordings are kept.
+# Usage: scripts/make_checkpoints.sh [WORKDIR]   (default .cache/checkpoints-work)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 W="${1:-.cache/checkpoints-work}"
-BIN=.venv/bin
+B=.venv/bin
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
-APPROACH=${APPROACH:-300}   # approach-only demonstrations per task (random training placements)
-PAPER8=${PAPER8:-48}        # approach-only demonstrations per task on the paper's 8 placements
-FULL=${FULL:-40}            # full demonstrations per task, half with an induced grasp failure
-STEPS=${STEPS:-3000}
 
-for task in ram cpu; do
-  $BIN/selfvla record --task $task --episodes "$APPROACH" --placements random --noise-mm 2 --stop-after approach \
-    --seed 1 --out "$W/raw/${task}_approach"
-  $BIN/selfvla record --task $task --episodes "$PAPER8" --placements paper8 --noise-mm 2 --stop-after approach \
-    --seed 2 --out "$W/raw/${task}_paper8"
-  $BIN/selfvla record --task $task --episodes "$FULL" --placements random --noise-mm 1 --failure-share 0.5 \
-    --seed 3 --out "$W/raw/${task}_full"
-done
-$BIN/selfvla dataset build --raw "$W"/raw/{ram,cpu}_approach "$W"/raw/{ram,cpu}_full --kinds planner --out "$W/random"
-$BIN/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --out "$W/random"
-$BIN/selfvla dataset build --raw "$W"/raw/{ram,cpu}_paper8 --kinds planner --hz 10 --out "$W/paper8"
+# approach-only demonstrations (all the planner dataset needs), DART-style noise 2 mm per step
+$B/selfvla record --task ram --episodes 260 --placements random --noise-mm 2 --stop-after approach --seed 1 --out "$W/raw/ram_approach"
+$B/selfvla record --task cpu --episodes 200 --placements random --noise-mm 2 --stop-after approach --seed 1 --out "$W/raw/cpu_approach"
+# full demonstrations, half with an induced grasp failure and its correction
+$B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full"
+$B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full"
 
-for hz in 10 30; do
-  for role in planner corrector e2e; do
-    $BIN/selfvla train --role $role --hz $hz --data "$W/random/${role}_${hz}hz" --steps "$STEPS" --seed 0 \
-      --out vla/checkpoints/${role}_${hz}hz.pt
-  done
-done
-$BIN/selfvla train --role planner --hz 10 --data "$W/paper8/planner_10hz" --steps "$STEPS" --seed 0 \
-  --out vla/checkpoints/planner_paper8_10hz.pt
+$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_approach "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
+$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
+
+$B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 2500 --threads 1 --seed 0 --out vla/checkpoints/planner_10hz.pt
+$B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/corrector_10hz.pt
+$B/selfvla train --role e2e --hz 10 --data "$W/built/e2e_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_10hz.pt

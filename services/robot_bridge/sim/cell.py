@@ -58,7 +58,7 @@ _RAY_MAX_HITS = 16
 _PAD_OVERHANG = 0.002  # a pad may overhang the part's end by this much (m)
 _GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried in order
 _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
-FAILURE_LIFT = 0.003  # m the closed-on component must rise before an induced grasp failure pushes it out
+FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp failure pushes it out
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
@@ -99,6 +99,7 @@ class SimCell:
         self._fail_every_grasp = False  # induce_grasp_failure(every=True): every close fails
         self._failure_pending = False  # the close happened: push the component out once it leaves its seat
         self._failure_close_z = 0.0  # component height at that close
+        self._failure_from_seat = True  # closed on it in its seat
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -189,6 +190,7 @@ class SimCell:
             self._fail_next_grasp = False
             self._failure_pending = True
             self._failure_close_z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
+            self._failure_from_seat = not self._task.out_of_seat(self.data)
         self._gripper_cmd = command
         self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
 
@@ -323,10 +325,13 @@ class SimCell:
         self._fail_every_grasp = every
 
     def _failure_due(self) -> bool:
-        """The closed-on component is being lifted: out of its seat and risen above where it lay at the
-        close (a regrasp of a part already out of its seat fails on the lift, not at the close)."""
+        """The closed-on component is being lifted: out of its seat (closed on in the seat), or risen
+        ``FAILURE_LIFT`` above where it lay at the close (a regrasp of a part already out of its seat:
+        high enough that the push can take it out of the fingers, not jam it against the board)."""
         if not (self._failure_pending and self._task.out_of_seat(self.data)):
             return False
+        if self._failure_from_seat:
+            return True
         z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
         return z - self._failure_close_z > FAILURE_LIFT
 

@@ -1,0 +1,34 @@
+"""An episode with the shipped compact-VLA checkpoints (torch backend) in the loop: the planner acts
+from camera images, state and the instruction only, and the supervisor reports what happened."""
+
+from schemas.messages import Mode
+from vla.checkpoints import resolve_checkpoint
+from vla.compact.checkpoint import Checkpoint
+
+from .conftest import start_all
+from .episodes import ALL, fast_cell, run_episode
+
+
+def test_shipped_checkpoints_are_complete_and_small():
+    for name in ("planner_10hz", "corrector_10hz", "e2e_10hz"):
+        ck = Checkpoint.load(resolve_checkpoint(name))
+        assert ck.hz == 10.0 and ck.role == name.split("_")[0]
+        assert len(ck.meta["data_hash"]) == 64 and ck.meta["command"].startswith("selfvla train")
+        assert resolve_checkpoint(name).stat().st_size < 10e6
+
+
+def test_learned_planner_drives_the_episode_from_images_only(session):
+    learned = {"backend": "torch", "checkpoint": "planner_10hz"}
+    cell = fast_cell(planner=learned, corrector={"backend": "torch", "checkpoint": "corrector_10hz"},
+                     supervisor={"planner_backend": "torch", "corrector_backend": "torch", "episode_time_limit_s": 40.0})
+    with start_all(session, cell, ALL) as services:
+        planner = services[3]
+        report = run_episode(session, cell, "ram", seed=11)
+        assert planner.backend.name == "torch" and not planner.subscribed(cell.keys.sim_truth)
+        assert planner.chunks_sent > 0
+    assert report.planner == "torch" and report.corrector == "torch"
+    assert report.timeline[0].mode is Mode.PLANNER
+    modes = [e.mode for e in report.timeline]
+    # Either the planner stopped and the skill ran, or the episode hit its limit in the planner phase:
+    # both are reported, and nothing else may end it.
+    assert Mode.SKILL in modes or "time limit" in report.ended_because, report
