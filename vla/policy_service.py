@@ -29,6 +29,8 @@ class PolicyServiceConfig(Frozen):
     e2e_checkpoint: str | None = None
     # CPU threads for inference.
     threads: int = 1
+    # torch: the stop token is emitted where the model's stop probability passes this.
+    stop_probability: float = 0.5
     # Settings of the scripted backend (fields of vla.backends.scripted.ScriptedConfig).
     scripted: dict[str, Any] = Field(default_factory=dict)
 
@@ -49,7 +51,7 @@ def _torch_backend(checkpoint: str | None, role: str, config: PolicyServiceConfi
 
     if not checkpoint:
         raise ConfigError(f"the torch backend of the {role} needs a checkpoint")
-    return TorchBackend(resolve_checkpoint(checkpoint), role, config.runtime.rate_hz, config.threads)
+    return TorchBackend(resolve_checkpoint(checkpoint), role, config.runtime.rate_hz, config.threads, config.stop_probability)
 
 
 def make_e2e_backend(role: str, config: PolicyServiceConfig):

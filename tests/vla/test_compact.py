@@ -152,3 +152,19 @@ def test_the_policy_service_config_names_its_checkpoint_clearly(trained):
     assert make_e2e_backend("planner", config) is None  # no e2e checkpoint configured
     with pytest.raises(ConfigError, match="planner role, not e2e"):
         make_e2e_backend("planner", config.model_copy(update={"e2e_checkpoint": str(trained[3])}))
+
+
+def test_the_stop_probability_threshold_is_configurable_and_checked(trained):
+    ck = Checkpoint.load(trained[3])
+    images = np.zeros((2, 32, 32, 3), np.uint8)
+    tcp = np.array([0.1, -0.4, 0.2, np.pi, 0, 0])
+    stops = []
+    for threshold in (0.5, 0.3):
+        policy = CompactPolicy(ck, stop_probability=threshold)
+        with torch.no_grad():
+            policy.model.stop.weight.zero_()
+            policy.model.stop.bias.fill_(float(np.log(0.4 / 0.6)))  # p = 0.4 at every step
+        stops.append(policy.act(images, tcp, 0.08)[-1, 6] == STOP_TOKEN)
+    assert stops == [False, True]
+    with pytest.raises(ConfigError, match="outside"):
+        CompactPolicy(ck, stop_probability=1.0)

@@ -17,8 +17,8 @@ class TorchBackend:
     name = "torch"
     needs_truth = False
 
-    def __init__(self, checkpoint: str | Path, role: str, rate_hz: float, threads: int = 1):
-        self.policy = CompactPolicy.load(checkpoint, threads)
+    def __init__(self, checkpoint: str | Path, role: str, rate_hz: float, threads: int = 1, stop_probability: float = 0.5):
+        self.policy = CompactPolicy.load(checkpoint, threads, stop_probability)
         ck = self.policy.checkpoint
         if ck.role != role:
             raise ConfigError(f"checkpoint {checkpoint} was trained for the {ck.role} role, not {role}")

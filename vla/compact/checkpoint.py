@@ -70,11 +70,14 @@ class Checkpoint:
 
 class CompactPolicy:
     """Inference: images + proprioception + instruction -> an action chunk (steps, 7) in robot units,
-    the stop token (gripper 255) from the first step whose stop probability passes one half."""
+    the stop token (gripper 255) from the first step whose stop probability passes ``stop_probability``."""
 
-    def __init__(self, checkpoint: Checkpoint, threads: int | None = 1):
+    def __init__(self, checkpoint: Checkpoint, threads: int | None = 1, stop_probability: float = 0.5):
         if threads:
             torch.set_num_threads(threads)
+        if not 0.0 < stop_probability < 1.0:
+            raise ConfigError(f"stop probability {stop_probability} outside (0, 1)")
+        self.stop_probability = stop_probability
         self.checkpoint = checkpoint
         self.config = checkpoint.model_config
         self.model = CompactVLA(self.config)
@@ -86,8 +89,8 @@ class CompactPolicy:
         self._text = torch.zeros((1, 1), dtype=torch.long)
 
     @classmethod
-    def load(cls, path: str | Path, threads: int | None = 1) -> "CompactPolicy":
-        return cls(Checkpoint.load(path), threads)
+    def load(cls, path: str | Path, threads: int | None = 1, stop_probability: float = 0.5) -> "CompactPolicy":
+        return cls(Checkpoint.load(path), threads, stop_probability)
 
     def set_instruction(self, instruction: str) -> None:
         self._text = torch.from_numpy(token_batch([instruction], self.config.text_buckets))
@@ -100,7 +103,7 @@ class CompactPolicy:
         actions, stop = self.model(x, torch.from_numpy(s), self._text)
         chunk = actions[0].numpy() * self._action_std + self._action_mean
         chunk[:, 6] = np.clip(chunk[:, 6], 0.0, 1.0)
-        stops = np.flatnonzero(torch.sigmoid(stop[0]).numpy() > 0.5)
+        stops = np.flatnonzero(torch.sigmoid(stop[0]).numpy() > self.stop_probability)
         if len(stops):
             chunk = chunk[: stops[0] + 1]
             chunk[-1, :6], chunk[-1, 6] = 0.0, STOP_TOKEN

@@ -31,8 +31,8 @@ def _percentiles(x) -> dict:
 
 
 def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: str = "test", max_time_s: float = 25.0,
-                   progress: bool = True) -> dict:
-    backend = TorchBackend(resolve_checkpoint(checkpoint), "planner", _hz(checkpoint))
+                   progress: bool = True, stop_probability: float = 0.5) -> dict:
+    backend = TorchBackend(resolve_checkpoint(checkpoint), "planner", _hz(checkpoint), stop_probability=stop_probability)
     runner = ChunkRunner(backend, RuntimeConfig(rate_hz=backend.policy.checkpoint.hz, execute_steps=backend.chunk_steps))
     cams = BridgeConfig().cameras
     rec = EpisodeRecorder(RecordConfig(fps=backend.policy.checkpoint.hz))
@@ -76,7 +76,7 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: st
     finally:
         rec.close()
     stops = [r for r in rows if r["stopped"]]
-    return {"checkpoint": checkpoint, "task": task, "split": split, "trials": trials, "stopped": len(stops),
+    return {"checkpoint": checkpoint, "task": task, "split": split, "stop_probability": stop_probability, "trials": trials, "stopped": len(stops),
             "in_region": sum(r["in_region"] for r in rows),
             "tolerance": {"mm": cell.task.tolerance.position_mm, "deg": cell.task.tolerance.yaw_deg},
             "error_mm": _percentiles([r["error_mm"] for r in stops]),
