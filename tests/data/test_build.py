@@ -6,8 +6,8 @@ from hypothesis import strategies as st
 
 from geometry import pose as P
 from schemas.messages import STOP_TOKEN
-from vla.data.build import (STOP_FRAMES, dataset_episodes, downsample, pick_and_lift_segments, runs, statistics,
-                            with_stop)
+from vla.data.build import (STOP_FRAMES, STOP_RADIUS, dataset_episodes, downsample, label_trailing_stop,
+                            pick_and_lift_segments, runs, statistics, with_stop)
 from vla.data.episode import PHASES, SEGMENTS, Episode
 from vla.data.recorder import actions_from
 
@@ -99,3 +99,16 @@ def test_statistics_exclude_the_stop_token_from_the_gripper():
     assert stats["action"]["max"][6] <= 1.0
     assert stats["stop_frames"] == STOP_FRAMES
     assert len(stats["observation.state"]["mean"]) == 7
+
+
+def test_trailing_frames_at_the_stop_pose_become_stop_frames():
+    ep = synthetic(["approach"] * 12, seed=3)
+    f = ep.frames
+    for k in range(8, 12):  # the last four frames settle within 1 mm of the final pose
+        f["tcp"][k] = P.apply_delta(f["tcp"][11], np.array([0.0005 * (11 - k) / 3, 0, 0, 0, 0, 0]))
+    f["tcp"][7] = P.apply_delta(f["tcp"][11], np.array([STOP_RADIUS[0] * 3, 0, 0, 0, 0, 0]))
+    out = label_trailing_stop(ep)
+    stop = out.frames["action"][:, 6] == STOP_TOKEN
+    assert stop.tolist() == [False] * 8 + [True] * 4
+    assert np.all(out.frames["action"][8:, :6] == 0) and np.array_equal(out.frames["action"][:8], f["action"][:8])
+    assert with_stop(out).frames["is_stop"].sum() == 4 + STOP_FRAMES

@@ -58,7 +58,30 @@ def with_stop(episode: Episode, n: int = STOP_FRAMES) -> Episode:
     out.frames["t"][-n:] = episode.frames["t"][last] + period * np.arange(1, n + 1)
     out.frames["action"][-n:] = 0.0
     out.frames["action"][-n:, 6] = STOP_TOKEN
-    out.frames["is_stop"] = np.concatenate([np.zeros(len(episode), bool), np.ones(n, bool)])
+    out.frames["is_stop"] = out.frames["action"][:, 6] == STOP_TOKEN
+    return out
+
+
+# Trailing frames already this close to where the segment ends (m, rad) are stop frames too: the
+# operator stops within ~1 mm, a camera cannot tell 1 mm from 2, and "final precision is set by the
+# stop label's threshold" (DESIGN.md section 9).
+STOP_RADIUS = (0.0015, 0.026)
+
+
+def label_trailing_stop(episode: Episode, radius: tuple[float, float] = STOP_RADIUS) -> Episode:
+    """Mark the trailing frames whose TCP is within ``radius`` of the last one as stop frames (zero
+    motion, gripper STOP_TOKEN); the frame before them keeps its motion toward the stop pose."""
+    f = episode.frames
+    last = f["tcp"][-1]
+    k = len(episode)
+    while k > 1:  # frame 0 keeps its motion
+        d = P.delta_between(f["tcp"][k - 1], last)
+        if np.linalg.norm(d[:3]) > radius[0] or np.linalg.norm(d[3:]) > radius[1]:
+            break
+        k -= 1
+    out = episode.select(np.arange(len(episode)))
+    out.frames["action"][k:, :6] = 0.0
+    out.frames["action"][k:, 6] = STOP_TOKEN
     return out
 
 
@@ -178,6 +201,8 @@ def _build_one(kind: str, hz: int, raws, dest: Path) -> BuiltDataset:
             raise DataError(f"{path}: {fps} Hz recording cannot be downsampled to {hz} Hz")
         for ep in dataset_episodes(kind, raw):
             ep = downsample(ep, factor) if factor > 1 else ep
+            if kind == "planner":
+                ep = label_trailing_stop(ep)
             if kind != "e2e":
                 ep = with_stop(ep)
             ep.meta.update({"dataset": kind, "source": str(path), "source_index": raw_index, "fps": float(hz)})
