@@ -21,7 +21,9 @@ def test_selfvla_episode_succeeds(session, task):
 
 
 def test_stop_offset_fails_in_the_disassembly_stage(session):
-    cell = fast_cell(planner={"scripted": {"stop_offset_mm": 10.0}})
+    # The tolerance study isolates the skill: no corrector (with one, the privileged scripted
+    # corrector may regrasp the CPU the skill failed to take, and rescue the episode).
+    cell = fast_cell(planner={"scripted": {"stop_offset_mm": 10.0}}, supervisor={"max_corrector_attempts": 0})
     with start_all(session, cell, ALL):
         report = run_episode(session, cell, "cpu", seed=3)
     assert not report.approaching  # stopped outside the valid pre-grasp region

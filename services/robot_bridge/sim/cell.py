@@ -58,6 +58,7 @@ _RAY_MAX_HITS = 16
 _PAD_OVERHANG = 0.002  # a pad may overhang the part's end by this much (m)
 _GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried in order
 _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
+INDUCED_FAILURE_FORCE_SCALE = 2.5  # of knock_out_force: the poker's force limit for an induced grasp failure
 FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp failure pushes it out
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
@@ -338,7 +339,8 @@ class SimCell:
     def _apply_pushes(self) -> None:
         if self._failure_due():
             self._failure_pending = False
-            self.knock_out()
+            # An induced failure must fail: a regrasp can hold harder than the skill's grasp in the seat.
+            self.knock_out(force_n=INDUCED_FAILURE_FORCE_SCALE * self.config.knock_out_force)
         xfrc = self.data.xfrc_applied
         for push in self._pushes:
             xfrc[push.body, :3] = 0.0
