@@ -17,12 +17,14 @@ class TorchBackend:
     name = "torch"
     needs_truth = False
 
-    def __init__(self, checkpoint: str | Path, role: str, rate_hz: float, threads: int = 1, stop_probability: float = 0.5):
+    def __init__(self, checkpoint: str | Path, role: str, rate_hz: float | None, threads: int = 1,
+                 stop_probability: float = 0.5):
+        """``rate_hz``: the runtime's policy rate, which must be the checkpoint's (None: take the checkpoint's)."""
         self.policy = CompactPolicy.load(checkpoint, threads, stop_probability)
         ck = self.policy.checkpoint
         if ck.role != role:
             raise ConfigError(f"checkpoint {checkpoint} was trained for the {ck.role} role, not {role}")
-        if abs(ck.hz - rate_hz) > 1e-6:
+        if rate_hz is not None and abs(ck.hz - rate_hz) > 1e-6:
             raise ConfigError(f"checkpoint {checkpoint} runs at {ck.hz:g} Hz; the runtime is set to {rate_hz:g} Hz")
         self.cameras = tuple(self.policy.config.cameras)
         self.size = self.policy.config.image_size

@@ -32,7 +32,7 @@ def _percentiles(x) -> dict:
 
 def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: str = "test", max_time_s: float = 25.0,
                    progress: bool = True, stop_probability: float = 0.5) -> dict:
-    backend = TorchBackend(resolve_checkpoint(checkpoint), "planner", _hz(checkpoint), stop_probability=stop_probability)
+    backend = TorchBackend(resolve_checkpoint(checkpoint), "planner", None, stop_probability=stop_probability)
     runner = ChunkRunner(backend, RuntimeConfig(rate_hz=backend.policy.checkpoint.hz, execute_steps=backend.chunk_steps))
     cams = BridgeConfig().cameras
     rec = EpisodeRecorder(RecordConfig(fps=backend.policy.checkpoint.hz))
@@ -84,8 +84,3 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: st
             "inference_ms": _percentiles(latencies), "refused_chunks": refused, "clamped_steps": runner.clamped_steps,
             "episodes": rows}
 
-
-def _hz(checkpoint: str) -> float:
-    from vla.compact.checkpoint import Checkpoint
-
-    return Checkpoint.load(resolve_checkpoint(checkpoint)).hz
