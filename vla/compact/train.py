@@ -143,7 +143,8 @@ def losses(model: CompactVLA, batch, stop_weight: float, stop_pos_weight: float 
     l1 = ((actions - target).abs() * motion).sum() / (motion.sum() * actions.shape[-1]).clamp(min=1.0)
     bce = nn.functional.binary_cross_entropy_with_logits(logits, stop.float(),
                                                          pos_weight=torch.tensor(stop_pos_weight))
-    return l1 + stop_weight * bce, {"l1": l1.item(), "bce": bce.item()}
+    accuracy = ((logits > 0) == stop).float().mean().item()
+    return l1 + stop_weight * bce, {"l1": l1.item(), "bce": bce.item(), "stop_accuracy": accuracy}
 
 
 @torch.no_grad()
@@ -155,9 +156,7 @@ def evaluate(model: CompactVLA, batches: _Batches, index: np.ndarray, config: Tr
         idx = index[start: start + 256]
         batch = batches.get(idx)
         _, parts = losses(model, batch, config.stop_weight)
-        _, logits = model(*batch[:3])
-        acc = float(((logits > 0) == batch[4]).float().mean())
-        for k, v in (*parts.items(), ("stop_accuracy", acc)):
+        for k, v in parts.items():
             tot[k] += v * len(idx)
         n += len(idx)
     model.train()
