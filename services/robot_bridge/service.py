@@ -154,6 +154,9 @@ class BridgeService(Service):
         reset_sim(self.sim, request.task, request.split, request.seed)
         self.core.reset_robot()
         self._realign_clock()
+        # The reset restarted the simulation clock: the new placement's truth goes out now, not when
+        # the clock gets back to the old schedule (a scripted operator would chase the old placement).
+        self._publish_truth()
         return ControlReply(ok=True, message=f"reset to {request.task} {request.split} seed {request.seed}")
 
     # --- loop --------------------------------------------------------------------------------------
@@ -224,11 +227,13 @@ class BridgeService(Service):
         if self._pending_knockout and self.core.monitor.armed:
             self._pending_knockout = False
             sim.knock_out()
-        if sim.time + 1e-9 < self._next_truth_t:
-            return
-        self._next_truth_t = sim.time + 1.0 / self.config.truth_hz
+        if sim.time + 1e-9 >= self._next_truth_t:
+            self._publish_truth()
+
+    def _publish_truth(self) -> None:
+        self._next_truth_t = self.sim.time + 1.0 / self.config.truth_hz
         self._truth_seq += 1
-        self.publish(self.keys.sim_truth, truth_message(sim, self._truth_seq))
+        self.publish(self.keys.sim_truth, truth_message(self.sim, self._truth_seq))
 
     def status_extra(self) -> dict[str, Any]:
         c = self.core

@@ -136,7 +136,7 @@ class SupervisorService(Service):
         if reply is None or not reply.ok:
             self.counters.last_error = reply.message if reply is not None else self.counters.last_error
             return False
-        self.truth = None
+        self.truth = self.state = None  # both belong to the old clock: the reset restarted it at zero
         if request.options.get("knock_out"):
             self.publish(self.keys.sim_perturb, Perturbation(kind="knock_out", at=request.options["knock_out"]))
         if request.options.get("grasp_failure"):

@@ -3,7 +3,13 @@ scripted sequences computed from ground truth succeed from the pre-grasp pose on
 placement and on 20 held-out ones, fail physically from 10 mm off (3 mm across the slot for RAM), and
 a knocked-out component is reported by the drop monitor."""
 
+import time
+
+import numpy as np
 import pytest
+
+from schemas.messages import ControlReply, SimReset
+from selfvla.bus_client import query
 
 from .bridge_driver import HELD_OUT, bridge_driver, knock_out_is_reported, run_task
 
@@ -45,3 +51,21 @@ def test_offset_start_fails_physically(driver, task, dx, dy):
 @pytest.mark.parametrize("task", ["cpu", "ram"])
 def test_knocked_out_component_is_reported_by_the_drop_monitor(driver, task):
     knock_out_is_reported(driver, task)
+
+
+def test_reset_publishes_the_new_placements_truth_at_once(driver):
+    """A reset restarts the simulation clock; the new placement's truth must not wait for the old
+    clock's schedule (a scripted operator would approach the previous placement meanwhile)."""
+    driver.reset("cpu", "paper8", 0)
+    while driver.truth().t < 2.0:  # let the clock run well past the settling time
+        pass
+    before = np.asarray(driver.truth().pregrasp_pose)
+    reply = query(driver.session, driver.keys.sim_reset, SimReset(task="cpu", split="paper8", seed=5), ControlReply, 30)
+    assert reply.ok, reply.message
+    deadline = time.monotonic() + 30.0
+    while True:
+        truth = driver.truth()
+        if truth.t < 1.0:  # the new clock (a reset settles for 0.3 s)
+            break
+        assert time.monotonic() < deadline, "no truth on the new clock"
+    assert np.linalg.norm(np.asarray(truth.pregrasp_pose)[:3] - before[:3]) > 0.01

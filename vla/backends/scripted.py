@@ -69,6 +69,10 @@ class ScriptedConfig(Frozen):
     detect_wait_steps: int = 5
     # A truth sample older than this (s) than the observation is not used for the grasp check.
     truth_max_age: float = 0.15
+    # The planner holds while its truth sample is further than this (s) from the observation's time,
+    # either way: after a simulation reset the clock restarts, and a sample from before it (another
+    # placement) must not be chased.
+    truth_max_skew: float = 0.5
     seed: int = 0
 
 
@@ -99,8 +103,8 @@ class ScriptedPlanner:
 
     def infer(self, obs: Observation) -> np.ndarray:
         c = self.config
-        if self.truth is None:
-            return np.zeros((1, 7))  # no ground truth yet: hold
+        if self.truth is None or abs(obs.t - self.truth.t) > c.truth_max_skew:
+            return np.zeros((1, 7))  # no current ground truth: hold
         tcp = np.asarray(obs.state.tcp_pose)
         target = self._target()
         via = target.copy()

@@ -1,0 +1,25 @@
+"""The scripted planner approaches the placement its ground truth names, and never one from another
+clock (a sample from before a simulation reset)."""
+
+import numpy as np
+
+from schemas import examples
+from schemas.messages import GroundTruth
+from vla.backends.scripted import ScriptedConfig, ScriptedPlanner
+
+
+def _truth(t: float, target: list[float]) -> GroundTruth:
+    return GroundTruth(t=t, seq=1, task="cpu", flags={}, component_pose=target, pregrasp_pose=target,
+                       pregrasp_tolerance_m=0.003, grasp_pose=target)
+
+
+def test_planner_walks_toward_a_current_truth_and_holds_on_one_from_another_clock():
+    obs = examples.observation(seq=3)  # t = 0.1 s
+    target = list(np.asarray(obs.state.tcp_pose) + np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    planner = ScriptedPlanner(ScriptedConfig(wander_m=0.0))
+    planner.reset("cpu", "")
+    planner.observe_truth(_truth(4.7, target))  # sent before the reset restarted the clock
+    assert np.all(planner.infer(obs) == 0.0)
+    planner.observe_truth(_truth(0.1, target))
+    chunk = planner.infer(obs)
+    assert chunk[:, 0].sum() > 0.005 and np.all(chunk[:, 6] < 1.0)
