@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 
 from schemas.errors import SelfVlaError
@@ -109,7 +110,8 @@ def _cmd_record(args) -> int:
     from vla.data.cli import record
     from vla.data.recorder import RecordConfig
 
-    config = RecordConfig(noise_m=args.noise_mm / 1000.0, stop_after=args.stop_after)
+    config = RecordConfig(noise_m=args.noise_mm / 1000.0, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
+                          kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability)
     print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config)))
     return 0
 
@@ -139,6 +141,11 @@ def _add_data_commands(sub) -> None:
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--noise-mm", type=float, default=0.0,
                      help="operator's DART-style execution noise, per-step std (mm), fading near the target")
+    rec.add_argument("--kick-mm", type=float, default=0.0,
+                     help="operator's occasional sideways kick near the target (mm), corrected afterwards")
+    rec.add_argument("--kick-deg", type=float, default=0.0, help="yaw part of a kick (deg)")
+    rec.add_argument("--kick-probability", type=float, default=0.0,
+                     help="chance of a kick per inference within 2 cm of the target (at most 2 per approach)")
     rec.add_argument("--stop-after", choices=["end", "approach", "correction"], default="end",
                      help="end the episode at the planner's (approach) or the corrector's (correction) stop token")
     rec.add_argument("--resume", action="store_true", help="continue an interrupted run (also the default)")

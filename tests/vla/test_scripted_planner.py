@@ -23,3 +23,17 @@ def test_planner_walks_toward_a_current_truth_and_holds_on_one_from_another_cloc
     planner.observe_truth(_truth(0.1, target))
     chunk = planner.infer(obs)
     assert chunk[:, 0].sum() > 0.005 and np.all(chunk[:, 6] < 1.0)
+
+
+def test_kicks_near_the_goal_are_bounded_in_size_and_number():
+    obs = examples.observation(seq=3)
+    config = ScriptedConfig(wander_m=0.0, kick_distance=0.1)
+    # the TCP is at the via point: on the final descent, 6 cm from the target
+    target = list(np.asarray(obs.state.tcp_pose) - np.array([0.0, 0.0, config.via_height, 0.0, 0.0, 0.0]))
+    quiet = ScriptedPlanner(config)
+    kicked = ScriptedPlanner(config.model_copy(update=dict(kick_m=0.005, kick_probability=1.0, max_kicks=2)))
+    for planner in (quiet, kicked):
+        planner.reset("cpu", "")
+        planner.observe_truth(_truth(0.1, target))
+    extra = [np.linalg.norm(kicked.infer(obs)[0, :2] - quiet.infer(obs)[0, :2]) for _ in range(4)]
+    assert np.allclose(extra, [0.005, 0.005, 0.0, 0.0], atol=1e-9)

@@ -46,6 +46,14 @@ class ScriptedConfig(Frozen):
     # noise_fade_distance (m) of the target, so demonstrations visit (and correct) off-course states.
     noise_m: float = 0.0
     noise_fade_distance: float = 0.02
+    # Kicks near the goal: within kick_distance (m) of the target, with kick_probability per inference
+    # (at most max_kicks per approach), the first step of a chunk is pushed kick_m (m) sideways and turned
+    # kick_rad about z, so demonstrations show the last millimetres corrected, not only approached.
+    kick_m: float = 0.0
+    kick_rad: float = 0.0
+    kick_probability: float = 0.0
+    kick_distance: float = 0.02
+    max_kicks: int = 2
     # Stop this far from the true pre-grasp pose, along the tool x axis (mm): for tolerance studies.
     stop_offset_mm: float = 0.0
     # Corrector: lift after the regrasp (m); the close is held at least close_hold_steps inferences and
@@ -90,10 +98,12 @@ class ScriptedPlanner:
         self._rng = np.random.default_rng(config.seed)
         self._wander_phase = np.zeros(2)
         self._via_reached = False
+        self._kicks = 0
 
     def reset(self, task: str, instruction: str) -> None:
         self._wander_phase = self._rng.uniform(0, 2 * np.pi, 2)
         self._via_reached = False
+        self._kicks = 0
 
     def observe_truth(self, truth: GroundTruth) -> None:
         self.truth = truth
@@ -123,6 +133,12 @@ class ScriptedPlanner:
             chunk[:, :3] += self._rng.normal(0.0, c.noise_m * fade, (len(chunk), 3))
             norm = np.linalg.norm(chunk[:, :3], axis=1, keepdims=True)
             chunk[:, :3] *= np.minimum(1.0, speed * c.step_dt / np.maximum(norm, 1e-12))  # the hand's speed cap
+        if self._via_reached and pos_err < c.kick_distance and self._kicks < c.max_kicks \
+                and c.kick_probability > 0.0 and self._rng.random() < c.kick_probability:
+            self._kicks += 1
+            direction = self._rng.uniform(0.0, 2.0 * np.pi)
+            chunk[0, :2] += c.kick_m * np.array([np.cos(direction), np.sin(direction)])
+            chunk[0, 5] += c.kick_rad * self._rng.choice([-1.0, 1.0])
         return chunk
 
     def _wander(self, tcp: np.ndarray, aim: np.ndarray, t: float) -> np.ndarray:

@@ -56,6 +56,10 @@ class RecordConfig(Frozen):
     wander_m: tuple[float, float] = (0.004, 0.015)
     # Operator's DART-style execution noise (m, per-step std; ScriptedConfig.noise_m).
     noise_m: float = 0.0
+    # Operator's kicks near the goal (ScriptedConfig.kick_m, kick_rad, kick_probability).
+    kick_m: float = 0.0
+    kick_rad: float = 0.0
+    kick_probability: float = 0.0
     # End the episode early: "approach" at the planner's stop token (all a planner dataset needs),
     # "correction" at the corrector's stop token (skips the resumed placement); "end" records it all.
     stop_after: Literal["end", "approach", "correction"] = "end"
@@ -157,6 +161,8 @@ class _Run:
         base = ScriptedConfig()
         op = ScriptedConfig(speed=base.speed * scale, angular_speed=base.angular_speed * scale,
                             wander_m=rng.uniform(*self.config.wander_m), noise_m=self.config.noise_m, seed=spec.seed,
+                            kick_m=self.config.kick_m, kick_rad=self.config.kick_rad,
+                            kick_probability=self.config.kick_probability,
                             step_dt=1.0 / rec.runtime.rate_hz, chunk_steps=rec.runtime.execute_steps)
         self.planner = ChunkRunner(ScriptedPlanner(op), rec.runtime)
         self.corrector = ChunkRunner(ScriptedCorrector(op), rec.runtime)
