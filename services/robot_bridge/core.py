@@ -115,6 +115,7 @@ class BridgeCore:
         self._last_reported_index = -1
         self._settle: _GripperSettle | None = None
         self.monitor_ticked = False  # the drop monitor ran in the last step
+        self.released_while_armed = 0  # opening gripper commands that disarmed the drop monitor
 
     # --- commands ------------------------------------------------------------------------------
 
@@ -202,6 +203,11 @@ class BridgeCore:
             raise CommandRefused("workspace", f"target {np.round(xyz, 4).tolist()} outside the workspace")
 
     def _command_gripper(self, position: float) -> None:
+        if self.monitor.armed and position < self.robot.gripper_command() - 1e-6:
+            # An opening command is the intended release, never a drop. The skill disarms the monitor
+            # before it too, but its disarm crosses the bus and may arrive after the fingers opened.
+            self.monitor.disarm()
+            self.released_while_armed += 1
         self.robot.set_gripper(position)
         self._settle = _GripperSettle(self.robot.time)
 

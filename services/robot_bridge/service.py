@@ -240,7 +240,8 @@ class BridgeService(Service):
         return {"backend": self.config.backend, "pacing": self.config.pacing, "accepted": self.accepted,
                 "robot_time": round(c.robot.time, 4), "motion": c.executor.state.value,
                 "mode": c.authority.mode, "epoch": c.authority.epoch, "controller": c.authority.controller,
-                "drop_monitor_armed": c.monitor.armed, "obs_seq": self._obs_seq}
+                "drop_monitor_armed": c.monitor.armed,
+                "released_while_armed": c.released_while_armed, "obs_seq": self._obs_seq}
 
     def shutdown(self) -> None:
         if self.sim is not None:

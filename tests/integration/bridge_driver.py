@@ -151,3 +151,18 @@ def knock_out_is_reported(driver: BridgeDriver, task: str) -> None:
     event = driver.drop_event()
     assert event is not None, "the drop monitor did not report the knocked-out component"
     assert not driver.fresh_truth().flags["component_held"]
+
+
+def release_is_not_a_drop(driver: BridgeDriver, task: str) -> None:
+    """The placement path opens the gripper while the monitor is still armed (as when the skill's
+    disarm is late on the bus): the release disarms the monitor, no drop is reported."""
+    driver.reset(task, "paper8", 2)
+    placement = placements.paper8()[2]
+    start = np.asarray(driver.truth().pregrasp_pose)
+    driver.run_path(approach_waypoints(start))
+    wps, place_start = reference_waypoints(task, placement, start)
+    assert driver.run_path(wps[:place_start]).state == "done"
+    driver.arm_drop_monitor()
+    assert driver.run_path(wps[place_start:]).state == "done"
+    assert driver.fresh_truth().flags["component_placed"]
+    assert driver.drop_event(timeout=1.0) is None, "the intended release was reported as a drop"

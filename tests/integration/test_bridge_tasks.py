@@ -11,7 +11,7 @@ import pytest
 from schemas.messages import ControlReply, SimReset
 from selfvla.bus_client import query
 
-from .bridge_driver import HELD_OUT, bridge_driver, knock_out_is_reported, run_task
+from .bridge_driver import HELD_OUT, bridge_driver, knock_out_is_reported, release_is_not_a_drop, run_task
 
 ACROSS_SLOT_OPEN = pytest.mark.xfail(strict=True, reason=(
     "known defect (issue 3): 3 mm across the slot the closing fingers push the compliant arm to centre "
@@ -51,6 +51,11 @@ def test_offset_start_fails_physically(driver, task, dx, dy):
 @pytest.mark.parametrize("task", ["cpu", "ram"])
 def test_knocked_out_component_is_reported_by_the_drop_monitor(driver, task):
     knock_out_is_reported(driver, task)
+
+
+@pytest.mark.parametrize("task", ["cpu", "ram"])
+def test_the_release_disarms_the_drop_monitor(driver, task):
+    release_is_not_a_drop(driver, task)
 
 
 def test_reset_publishes_the_new_placements_truth_at_once(driver):
