@@ -75,10 +75,11 @@ SLIP_MM = 0.5  # the component has slipped once it moved this far relative to th
 
 def drop_latency(trials: int = 8) -> dict:
     """Sim time from the slip (ground truth: the component moved SLIP_MM relative to the fingers) to the
-    drop event, then the wall-clock period of the 50 Hz monitor with the bridge paced in real time."""
+    drop event, RAM module and CPU in turn, then the wall-clock period of the 50 Hz monitor with the
+    bridge paced in real time."""
     latencies = []
     for trial in tqdm(range(trials), desc="drop latency", unit="trial", leave=False):
-        sim, core = _extracted_ram(trial)
+        sim, core = _extracted(("ram", "cpu")[trial % 2], trial)
         grip = _component_in_tcp(sim)
         core.monitor.arm(sim.gripper_width())
         sim.knock_out()
@@ -98,9 +99,9 @@ def drop_latency(trials: int = 8) -> dict:
             "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
 
 
-def _extracted_ram(seed: int):
-    """A RAM module extracted and lifted by the reference skill, held in the gripper."""
-    sim, core = _core("ram", seed, 30.0)
+def _extracted(task: str, seed: int):
+    """The component extracted and lifted by the task's reference skill, held in the gripper."""
+    sim, core = _core(task, seed, 30.0)
     place_start = sim.task.reference_skill(sim.placement).place_start
     core.path(_reference_path(sim, until=place_start))
     _run_path(core)
@@ -116,7 +117,7 @@ def _component_in_tcp(sim) -> np.ndarray:
 
 def _monitor_period(seconds: float = 3.0) -> dict:
     """Wall-clock period of the drop monitor with the bridge core paced in real time, monitor armed."""
-    sim, core = _extracted_ram(0)
+    sim, core = _extracted("ram", 0)
     core.monitor.arm(sim.gripper_width())
     ticks, t0 = [], time.perf_counter()
     for i in range(int(seconds / core.config.dt)):

@@ -235,6 +235,8 @@ class BridgeCore:
         self.monitor_ticked = self._step_count % self._monitor_every == 0
         if self.monitor_ticked:
             out.drop = self._check_drop()
+        elif self.monitor.armed:
+            self.monitor.observe(self.robot.gripper_width())
         if self._step_count % self._state_every == 0:
             out.state = self.state()
         if self.robot.time + 1e-9 >= self._next_obs_t:

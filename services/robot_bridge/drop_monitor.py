@@ -1,7 +1,9 @@
 """Drop monitor: while armed during placement, detect that the held object has left the gripper.
 
 Pure logic, ticked by the bridge at a fixed period (50 Hz) with the gripper width (m) and the
-object-detected flag. It reports one :class:`DropEvent` per arming and keeps tick-jitter statistics.
+object-detected flag. Between ticks the bridge feeds it every width it reads (:meth:`observe`, each
+control period), so a tick judges the whole interval, not one point sample of a width that swings
+while a part slips out. It reports one :class:`DropEvent` per arming and keeps tick-jitter statistics.
 """
 
 from __future__ import annotations
@@ -27,9 +29,14 @@ class DropMonitorConfig:
     # The flag alone is noisier (a held but off-centre part lets the fingers twitch when the arm
     # accelerates): it must be lost this many samples in a row. A real slip closes the width at once.
     object_flag_debounce: int = 3
+    # ...unless the fingers also moved on the part: the flag lost while the width left the held width by
+    # more than this (m) at any time since the last tick is a slip, reported at once. A part slipping out
+    # wedges the pads 0.2-0.5 mm apart within 4-10 ms (measured on the RAM module and the CPU); a held
+    # part keeps its width within 0.001 mm through the skill's accelerations.
+    flag_width_change: float = 0.0002
 
     def __post_init__(self) -> None:
-        for name in ("period", "width_threshold", "empty_width"):
+        for name in ("period", "width_threshold", "empty_width", "flag_width_change"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise DropMonitorError(f"{name} must be finite and positive, got {value!r}")
@@ -68,6 +75,8 @@ class DropMonitor:
         self._fired = False
         self._strikes = 0
         self._last_width: float | None = None
+        self._low: float | None = None  # narrowest and widest width observed since the last tick
+        self._high: float | None = None
         self._last_t: float | None = None
         self._n, self._sum, self._sum_sq_err, self._max_err = 0, 0.0, 0.0, 0.0
 
@@ -81,20 +90,30 @@ class DropMonitor:
         if width is None or not math.isfinite(width) or width < 0.0:
             raise DropMonitorError(f"cannot arm without a valid held width, got {width!r}")
         self._held, self._fired, self._strikes = float(width), False, 0
+        self._low = self._high = None
 
     def disarm(self) -> None:
         self._held, self._strikes = None, 0
 
+    def observe(self, width: float) -> None:
+        """A width read between ticks (m): the next tick judges the extremes too."""
+        if math.isfinite(width):
+            self._low = width if self._low is None else min(self._low, width)
+            self._high = width if self._high is None else max(self._high, width)
+
     def update(self, t: float, width: float, object_detected: bool) -> DropEvent | None:
-        """One sample at bridge time t (s) of the measured width (m) and the object flag."""
+        """One tick at bridge time t (s) with the measured width (m) and the object flag."""
         self._record_period(t)
+        self.observe(width)
+        low = width if self._low is None else self._low
+        high = width if self._high is None else self._high
+        self._low = self._high = None
         self._last_width = width
         if self._held is None or self._fired:
             return None
-        reason = self._reason(width, object_detected)
+        reason = self._reason(width, low, object_detected)
         self._strikes = self._strikes + 1 if reason is not None else 0
-        needed = self.config.object_flag_debounce if reason is DropReason.OBJECT_LOST else self.config.debounce
-        if reason is None or self._strikes < needed:
+        if not self._confirmed(reason, low, high):
             return None
         self._fired = True
         return DropEvent(t, self._held, width, reason)
@@ -104,14 +123,23 @@ class DropMonitor:
             return JitterStats(0, 0.0, 0.0, 0.0)
         return JitterStats(self._n, self._sum / self._n, self._max_err, math.sqrt(self._sum_sq_err / self._n))
 
-    def _reason(self, width: float, object_detected: bool) -> DropReason | None:
+    def _reason(self, width: float, low: float, object_detected: bool) -> DropReason | None:
         if width <= self.config.empty_width:
             return DropReason.EMPTY
-        if width < self._held - self.config.width_threshold:
+        if low < self._held - self.config.width_threshold:
             return DropReason.WIDTH
         if self.config.use_object_flag and not object_detected:
             return DropReason.OBJECT_LOST
         return None
+
+    def _confirmed(self, reason: DropReason | None, low: float, high: float) -> bool:
+        """Enough consecutive bad ticks: one, or for the flag alone object_flag_debounce."""
+        if reason is None:
+            return False
+        if reason is not DropReason.OBJECT_LOST:
+            return self._strikes >= self.config.debounce
+        moved = max(high - self._held, self._held - low) > self.config.flag_width_change
+        return moved or self._strikes >= self.config.object_flag_debounce
 
     def _record_period(self, t: float) -> None:
         if self._last_t is not None:

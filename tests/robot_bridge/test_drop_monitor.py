@@ -79,3 +79,25 @@ def test_object_flag_alone_needs_consecutive_samples_but_width_fires_at_once():
     width_monitor = DropMonitor(DropMonitorConfig(object_flag_debounce=3))
     width_monitor.arm(0.04)
     assert width_monitor.update(0.0, 0.02, False).reason is DropReason.WIDTH
+
+
+def test_flag_lost_while_the_fingers_move_on_the_part_fires_at_once():
+    monitor = DropMonitor(DropMonitorConfig(object_flag_debounce=3, flag_width_change=0.0002))
+    monitor.arm(0.004)
+    assert monitor.update(0.00, 0.0041, False) is None  # a twitch: the flag alone, width steady
+    monitor.observe(0.0045)  # between ticks the pads were wedged 0.5 mm apart
+    event = monitor.update(0.02, 0.0040, False)
+    assert event is not None and event.reason is DropReason.OBJECT_LOST
+
+
+def test_a_width_excursion_between_ticks_is_judged_at_the_next_tick():
+    monitor = DropMonitor(DropMonitorConfig())
+    monitor.arm(0.04)
+    monitor.observe(0.035)  # closed past the threshold, then bounced back before the tick
+    event = monitor.update(0.02, 0.0395, True)
+    assert event is not None and event.reason is DropReason.WIDTH
+    monitor.arm(0.04)
+    monitor.observe(0.030)
+    monitor.arm(0.04)  # arming forgets what was observed before it
+    assert monitor.update(0.04, 0.04, True) is None
+    assert monitor.update(0.06, float("nan"), True) is None  # a NaN width is no drop by itself
