@@ -10,14 +10,17 @@ W="${1:-.cache/checkpoints-work}"
 B=.venv/bin
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
-# approach-only demonstrations (all the planner dataset needs), DART-style noise 2 mm per step
+# approach-only demonstrations (all the planner dataset needs), DART-style noise 2 mm per step; the
+# *_kick ones add up to two 5 mm / 2 deg kicks within 2 cm of the goal, corrected by the operator
 $B/selfvla record --task ram --episodes 260 --placements random --noise-mm 2 --stop-after approach --seed 1 --out "$W/raw/ram_approach"
-$B/selfvla record --task cpu --episodes 200 --placements random --noise-mm 2 --stop-after approach --seed 1 --out "$W/raw/cpu_approach"
+KICKS="--kick-mm 5 --kick-deg 2 --kick-probability 0.3"
+$B/selfvla record --task cpu --episodes 300 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/cpu_kick"
+$B/selfvla record --task ram --episodes 200 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/ram_kick"
 # full demonstrations, half with an induced grasp failure and its correction
 $B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full"
 $B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full"
 
-$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_approach "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
+$B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
 
 $B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 2500 --threads 1 --seed 0 --out vla/checkpoints/planner_10hz.pt

@@ -13,13 +13,9 @@ from selfvla.bus_client import query
 
 from .bridge_driver import HELD_OUT, bridge_driver, knock_out_is_reported, release_is_not_a_drop, run_task
 
-ACROSS_SLOT_OPEN = pytest.mark.xfail(strict=True, reason=(
-    "known defect (issue 3): 3 mm across the slot the closing fingers push the compliant arm to centre "
-    "on the module, so the extraction still succeeds"))
 OFFSETS = [("cpu", 0.010, 0.0), ("cpu", 0.0, 0.010), ("cpu", -0.010, 0.0),  # (dx, dy) in the pre-grasp TCP frame
            ("ram", 0.010, 0.0),  # along the slot: a finger lands on a latch tower
-           pytest.param("ram", 0.0, 0.003, marks=ACROSS_SLOT_OPEN),  # y closes across the slot
-           pytest.param("ram", 0.0, -0.003, marks=ACROSS_SLOT_OPEN)]
+           ("ram", 0.0, 0.003), ("ram", 0.0, -0.003)]  # y closes across the slot: the module tilts and jams
 
 
 @pytest.fixture

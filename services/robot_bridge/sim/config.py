@@ -27,8 +27,10 @@ class SimConfig(BaseModel):
     ik_orientation_tolerance: float = Field(2e-3, gt=0.0)  # rad, converged when below
     ik_max_step: float = Field(0.2, gt=0.0)  # rad, largest joint change per IK iteration
     servo_velocity_gain: float = Field(0.2, ge=0.0)  # kv/kp of the Menagerie UR5e position servos
-    servo_integral_gain: float = Field(5.0, ge=0.0)  # 1/s; integral action makes the arm stiff under steady contact loads, like a real UR
-    servo_integral_limit: float = Field(0.01, ge=0.0)  # rad of ctrl offset (20 N m on the big joints, 5 N m on the wrist)
+    # Integral action (1/s) makes the arm stiff under contact loads, like a real UR's position control:
+    # with 60/s a gripper closing 3 mm off-centre on the RAM module deflects the TCP ~1.2 mm (5/s: ~2 mm).
+    servo_integral_gain: float = Field(60.0, ge=0.0)
+    servo_integral_limit: float = Field(0.05, ge=0.0)  # rad of ctrl offset (100 N m on the big joints, 25 N m on the wrist)
     gravity_compensation: bool = True  # cancel gravity on arm and gripper bodies (qfrc through actuators)
 
     # Gripper.

@@ -1,4 +1,4 @@
-"""RAM removal: a DIMM slot (two rails and two end latch towers) holding a RAM module with 0.5 mm
+"""RAM removal: a DIMM slot (two rails and two end latch towers) holding a RAM module with 0.25 mm
 clearance per side. The module comes out only when pulled along the slot's insertion axis
 (vertically); a sideways pull tilts it against a rail and it jams. The module is a scaled-down
 DIMM (36 x 4 x 30 mm) so that the 2F-85 grasps it across its thickness, pads along its length.
@@ -24,7 +24,7 @@ _BOX = mujoco.mjtGeom.mjGEOM_BOX
 
 MODULE_HALF = (0.018, 0.002, 0.015)  # m, half extents: length (x), thickness (y), height (z)
 MODULE_MASS = 0.02  # kg
-CLEARANCE = 0.0005  # m per side, across and along the slot
+CLEARANCE = 0.00025  # m per side, across and along the slot: a grasp 3 mm across tilts the module into a jam
 RAIL_HEIGHT = 0.012  # m: how deep the module sits in the slot
 RAIL_THICKNESS = 0.006
 RAIL_HALF_LENGTH = 0.026
