@@ -28,7 +28,9 @@ class ReportConfig:
     """How the pre-grasp region is judged beside the truth's horizontal position tolerance."""
 
     height_tolerance_m: float = 0.005  # allowed |dz| between the TCP and the pre-grasp pose
-    angle_tolerance_deg: float = 5.0  # allowed orientation error between the TCP and the pre-grasp pose
+    # Allowed orientation error between the TCP and the pre-grasp pose, where the truth gives no
+    # tolerance of its own (it does: the task's measured yaw tolerance).
+    angle_tolerance_deg: float = 5.0
 
 
 class TruthLog:
@@ -44,27 +46,32 @@ class TruthLog:
         self.stop_in_region: bool | None = None  # None: the planner never stopped
 
     def observe(self, flags: Mapping[str, bool], tcp_pose: Sequence[float] | None = None,
-                pregrasp_pose: Sequence[float] | None = None, tolerance_m: float | None = None) -> None:
+                pregrasp_pose: Sequence[float] | None = None, tolerance_m: float | None = None,
+                tolerance_rad: float | None = None) -> None:
         """One truth sample: flags, and (optionally) the TCP pose (6,) against the pre-grasp pose (6,)."""
         self.last_flags = dict(flags)
         self.seen |= {name for name, value in flags.items() if value}
         if flags.get("component_out_of_seat") and flags.get("component_held"):
             self.extracted_and_held = True
         if tcp_pose is not None and pregrasp_pose is not None and tolerance_m is not None:
-            self.region_reached |= self.in_region(tcp_pose, pregrasp_pose, tolerance_m)
+            self.region_reached |= self.in_region(tcp_pose, pregrasp_pose, tolerance_m, tolerance_rad)
 
-    def planner_stopped(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float) -> None:
+    def planner_stopped(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float,
+                        tolerance_rad: float | None = None) -> None:
         """Judge the approach where the planner emitted its (first) stop token."""
         if self.stop_in_region is None:
-            self.stop_in_region = self.in_region(tcp_pose, pregrasp_pose, tolerance_m)
+            self.stop_in_region = self.in_region(tcp_pose, pregrasp_pose, tolerance_m, tolerance_rad)
 
-    def in_region(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float) -> bool:
-        """Horizontal distance within ``tolerance_m``, height and orientation within the config's."""
+    def in_region(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float,
+                  tolerance_rad: float | None = None) -> bool:
+        """Horizontal distance within ``tolerance_m``, orientation within ``tolerance_rad`` (else the
+        config's angle), height within the config's."""
         tcp, target = np.asarray(tcp_pose, dtype=float), np.asarray(pregrasp_pose, dtype=float)
         horizontal = float(np.linalg.norm(tcp[:2] - target[:2]))
         angle = np.rad2deg(P.rotation_angle(P.orientation_error(target, tcp)))
+        limit = self.config.angle_tolerance_deg if tolerance_rad is None else np.rad2deg(tolerance_rad)
         return bool(horizontal <= tolerance_m and abs(tcp[2] - target[2]) <= self.config.height_tolerance_m
-                    and angle <= self.config.angle_tolerance_deg)
+                    and angle <= limit + 1e-9)
 
     def disassembled(self, task: str) -> bool:
         steps_done = task != "cpu" or all(step in self.seen for step in CPU_STEPS)

@@ -156,7 +156,7 @@ class SupervisorService(Service):
         transition = self.machine.planner_stop(self.now, event.epoch)
         if transition.ok and self.truth is not None and self.state is not None:
             self.truth_log.planner_stopped(self.state.tcp_pose, self.truth.pregrasp_pose,
-                                           self.truth.pregrasp_tolerance_m)
+                                           self.truth.pregrasp_tolerance_m, self.truth.pregrasp_tolerance_rad)
         self._perform(transition)
 
     def _on_corrector_stop(self, _key: str, event: StopTokenEvent) -> None:
@@ -178,7 +178,8 @@ class SupervisorService(Service):
         self.truth = truth
         if self.machine.mode in (Mode.PLANNER, Mode.SKILL, Mode.CORRECTOR, Mode.E2E):
             tcp = self.state.tcp_pose if self.state is not None else None
-            self.truth_log.observe(truth.flags, tcp, truth.pregrasp_pose, truth.pregrasp_tolerance_m)
+            self.truth_log.observe(truth.flags, tcp, truth.pregrasp_pose, truth.pregrasp_tolerance_m,
+                                   truth.pregrasp_tolerance_rad)
             if self.machine.mode is Mode.E2E and truth.flags.get("component_placed"):
                 self._perform(self.machine.component_placed(self.now))
 

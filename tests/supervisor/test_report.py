@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from geometry import pose as P
 from schemas.messages import EpisodeReport, Mode
 from services.supervisor.report import ReportConfig, TruthLog, build_report
 from services.supervisor.state_machine import LoopConfig, SupervisorStateMachine
@@ -100,3 +101,11 @@ def test_a_failed_e2e_episode():
     report = build_report(sm.episode, truth, "torch", "torch")
     assert report.approaching and not report.disassembly and not report.final_success
     assert report.ended_because.startswith("time limit") and report.corrector == ""
+
+
+def test_the_region_takes_the_tasks_own_angle_tolerance():
+    truth = TruthLog()
+    yawed = P.apply_delta(np.asarray(PREGRASP, dtype=float), np.array([0, 0, 0, 0, 0, np.deg2rad(4.0)]))
+    assert truth.in_region(yawed, PREGRASP, TOL)  # 4 deg: inside the default 5 deg
+    assert not truth.in_region(yawed, PREGRASP, TOL, np.deg2rad(3.0))  # the CPU socket's 3 deg
+    assert truth.in_region(yawed, PREGRASP, TOL, np.deg2rad(10.0))

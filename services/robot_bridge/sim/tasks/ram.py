@@ -51,9 +51,11 @@ FAST = dict(speed=0.25, accel=2.0, blend=0.002)
 class RamTask(Task):
     name = "ram"
     component_body = "ram_module"
-    # Measured (tests/sim/bench_sim.py): +-2 mm across the slot (4-6 mm fail), +-6 mm along it (8 mm
-    # lands a finger on a latch tower), +-10 deg yaw all succeed.
-    tolerance = PregraspTolerance(position_mm=2.0, yaw_deg=10.0)
+    # Measured (tests/sim/bench_sim.py, paper8 1 and 5, test 1001): +-2 mm across the slot (3 mm jams),
+    # +-6 mm along it (8 mm lands a finger on a latch tower) and +-10 deg yaw each alone succeed, but
+    # combined: 11 of 12 runs at the (+-2 mm across, +-2 deg) corners succeed, about half at +-1.5 mm
+    # with +-3 deg (the pads meet the module's ends first and turn it in the tight slot).
+    tolerance = PregraspTolerance(position_mm=2.0, yaw_deg=2.0)
 
     def build(self, spec: mujoco.MjSpec) -> None:
         slot = spec.worldbody.add_body(name="ram_slot")
