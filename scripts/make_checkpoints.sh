@@ -16,13 +16,17 @@ $B/selfvla record --task ram --episodes 260 --placements random --noise-mm 2 --s
 KICKS="--kick-mm 5 --kick-deg 2 --kick-probability 0.3"
 $B/selfvla record --task cpu --episodes 300 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/cpu_kick"
 $B/selfvla record --task ram --episodes 200 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/ram_kick"
+# ...and yaw-heavy kicks (4 mm / 6 deg), so the last degrees are corrected too
+YAW_KICKS="--kick-mm 4 --kick-deg 6 --kick-probability 0.4"
+$B/selfvla record --task cpu --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/cpu_yawkick"
+$B/selfvla record --task ram --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/ram_yawkick"
 # full demonstrations, half with an induced grasp failure and its correction
 $B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full"
 $B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full"
 
-$B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
+$B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
 
-$B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 2500 --threads 1 --seed 0 --out vla/checkpoints/planner_10hz.pt
+$B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 6000 --threads 2 --seed 0 --out vla/checkpoints/planner_10hz.pt
 $B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/corrector_10hz.pt
 $B/selfvla train --role e2e --hz 10 --data "$W/built/e2e_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_10hz.pt
