@@ -27,6 +27,6 @@ $B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --fa
 $B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
 
-$B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 6000 --threads 2 --seed 0 --out vla/checkpoints/planner_10hz.pt
+$B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 4000 --threads 2 --seed 0 --image-size 96 --out vla/checkpoints/planner_10hz.pt
 $B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/corrector_10hz.pt
 $B/selfvla train --role e2e --hz 10 --data "$W/built/e2e_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_10hz.pt
