@@ -25,8 +25,13 @@ def fast_cell(**services) -> CellConfig:
 
 def run_episode(session, cell, task, seed, options=None, timeout=600) -> EpisodeReport:
     ctl = cell.keys.supervisor_ctl
-    reply = query(session, ctl, ControlRequest(command="run", task=task, seed=seed, options=options or {}),
-                  ControlReply, 10.0)
+    request = ControlRequest(command="run", task=task, seed=seed, options=options or {})
+    deadline = time.monotonic() + 60.0
+    # Services started a moment ago may not have declared their liveliness yet: the supervisor
+    # refuses the run until they have, so ask again until then.
+    while not (reply := query(session, ctl, request, ControlReply, 10.0)).ok \
+            and reply.message.startswith("services not alive") and time.monotonic() < deadline:
+        time.sleep(0.2)
     assert reply.ok, reply.message
     episode = reply.episode_id
     deadline = time.monotonic() + timeout

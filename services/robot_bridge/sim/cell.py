@@ -60,6 +60,7 @@ _GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried i
 _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
 INDUCED_FAILURE_FORCE_SCALE = 2.5  # of knock_out_force: the poker's force limit for an induced grasp failure
 FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp failure pushes it out
+MAX_FAILURE_PUSHES = 3  # pushes of one induced failure, each FAILURE_LIFT higher, while the part stays held
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
@@ -99,6 +100,7 @@ class SimCell:
         self._fail_next_grasp = False  # armed by induce_grasp_failure(), fires at the next close
         self._fail_every_grasp = False  # induce_grasp_failure(every=True): every close fails
         self._failure_pending = False  # the close happened: push the component out once it leaves its seat
+        self._failure_pushes = 0  # pushes made for the pending induced failure
         self._failure_close_z = 0.0  # component height at that close
         self._failure_from_seat = True  # closed on it in its seat
 
@@ -189,7 +191,7 @@ class SimCell:
         command = float(np.clip(command, 0.0, 1.0))
         if (self._fail_next_grasp or self._fail_every_grasp) and command >= self.config.gripper_closed_command:
             self._fail_next_grasp = False
-            self._failure_pending = True
+            self._failure_pending, self._failure_pushes = True, 0
             self._failure_close_z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
             self._failure_from_seat = not self._task.out_of_seat(self.data)
         self._gripper_cmd = command
@@ -337,9 +339,18 @@ class SimCell:
         return z - self._failure_close_z > FAILURE_LIFT
 
     def _apply_pushes(self) -> None:
+        if self._failure_pushes and not self._pushes and self._failure_pending:
+            held = self._grasp_contacts()
+            if not (held.left and held.right):
+                self._failure_pending = False  # out of the fingers: the induced failure happened
         if self._failure_due():
-            self._failure_pending = False
-            # An induced failure must fail: a regrasp can hold harder than the skill's grasp in the seat.
+            # An induced failure must fail: a regrasp can hold harder than the skill's grasp in the seat,
+            # and a part pushed against the board may stay in the fingers; then it is pushed again
+            # FAILURE_LIFT higher, at most MAX_FAILURE_PUSHES times.
+            self._failure_pushes += 1
+            self._failure_pending = self._failure_pushes < MAX_FAILURE_PUSHES
+            self._failure_from_seat = False
+            self._failure_close_z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
             self.knock_out(force_n=INDUCED_FAILURE_FORCE_SCALE * self.config.knock_out_force)
         xfrc = self.data.xfrc_applied
         for push in self._pushes:
