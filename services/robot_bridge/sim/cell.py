@@ -192,7 +192,7 @@ class SimCell:
         if (self._fail_next_grasp or self._fail_every_grasp) and command >= self.config.gripper_closed_command:
             self._fail_next_grasp = False
             self._failure_pending, self._failure_pushes = True, 0
-            self._failure_close_z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
+            self._failure_close_z = self._component_z()
             self._failure_from_seat = not self._task.out_of_seat(self.data)
         self._gripper_cmd = command
         self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
@@ -335,8 +335,10 @@ class SimCell:
             return False
         if self._failure_from_seat:
             return True
-        z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
-        return z - self._failure_close_z > FAILURE_LIFT
+        return self._component_z() - self._failure_close_z > FAILURE_LIFT
+
+    def _component_z(self) -> float:
+        return float(self.data.xpos[self.model.body(self._task.component_body).id][2])
 
     def _apply_pushes(self) -> None:
         if self._failure_pushes and not self._pushes and self._failure_pending:
@@ -350,7 +352,7 @@ class SimCell:
             self._failure_pushes += 1
             self._failure_pending = self._failure_pushes < MAX_FAILURE_PUSHES
             self._failure_from_seat = False
-            self._failure_close_z = float(self.data.xpos[self.model.body(self._task.component_body).id][2])
+            self._failure_close_z = self._component_z()
             self.knock_out(force_n=INDUCED_FAILURE_FORCE_SCALE * self.config.knock_out_force)
         xfrc = self.data.xfrc_applied
         for push in self._pushes:
