@@ -111,7 +111,8 @@ def _cmd_record(args) -> int:
     from vla.data.recorder import RecordConfig
 
     config = RecordConfig(noise_m=args.noise_mm / 1000.0, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
-                          kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability)
+                          kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability,
+                          takeover_checkpoint=args.takeover, takeover_after_s=tuple(args.takeover_after_s))
     print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config)))
     return 0
 
@@ -148,6 +149,11 @@ def _add_data_commands(sub) -> None:
                      help="chance of a kick per inference within 2 cm of the target (at most 2 per approach)")
     rec.add_argument("--stop-after", choices=["end", "approach", "correction"], default="end",
                      help="end the episode at the planner's (approach) or the corrector's (correction) stop token")
+    rec.add_argument("--takeover", metavar="CHECKPOINT",
+                     help="a learned planner approaches first; the operator takes over at its stop token or after "
+                          "--takeover-after-s, and only the operator's part is recorded (HG-DAgger)")
+    rec.add_argument("--takeover-after-s", type=float, nargs=2, default=(2.0, 12.0), metavar=("MIN", "MAX"),
+                     help="range of the takeover time when the learned planner has not stopped (s)")
     rec.add_argument("--resume", action="store_true", help="continue an interrupted run (also the default)")
     rec.set_defaults(fn=_cmd_record)
     ds = sub.add_parser("dataset", help="build and export datasets").add_subparsers(dest="dataset_cmd", required=True)

@@ -37,3 +37,15 @@ def test_kicks_near_the_goal_are_bounded_in_size_and_number():
         planner.observe_truth(_truth(0.1, target))
     extra = [np.linalg.norm(kicked.infer(obs)[0, :2] - quiet.infer(obs)[0, :2]) for _ in range(4)]
     assert np.allclose(extra, [0.005, 0.005, 0.0, 0.0], atol=1e-9)
+
+
+def test_near_the_goal_the_planner_goes_straight_to_it_not_up_to_the_via_point():
+    """Where it takes over from a learned policy (1 cm beside the target, at its height)."""
+    obs = examples.observation(seq=3)
+    target = list(np.asarray(obs.state.tcp_pose) + np.array([0.01, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    planner = ScriptedPlanner(ScriptedConfig(wander_m=0.0))
+    planner.reset("cpu", "")
+    planner.observe_truth(_truth(0.1, target))
+    chunk = planner.infer(obs)
+    assert chunk[:, 0].sum() > 0.003  # toward the target...
+    assert abs(chunk[:, 2].sum()) < 1e-9  # ...without climbing to the via point 6 cm above it

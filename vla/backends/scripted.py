@@ -36,6 +36,9 @@ class ScriptedConfig(Frozen):
     # The via point counts as passed within this distance (m): the hand turns toward the target
     # without stopping there.
     via_radius: float = 0.03
+    # Closer than this to the target (m) the hand goes straight to it, via point or not: where it takes
+    # over from a learned policy near the goal (the via point is for the approach from afar).
+    direct_distance: float = 0.03
     # Stop when within these errors of the target (m, rad).
     stop_tolerance_m: float = 0.0008
     stop_tolerance_rad: float = 0.01
@@ -119,10 +122,10 @@ class ScriptedPlanner:
         target = self._target()
         via = target.copy()
         via[2] += c.via_height
-        if not self._via_reached and error(tcp, via)[0] < c.via_radius:
+        pos_err, rot_err = error(tcp, target)
+        if not self._via_reached and (error(tcp, via)[0] < c.via_radius or pos_err < c.direct_distance):
             self._via_reached = True
         aim = target if self._via_reached else via
-        pos_err, rot_err = error(tcp, target)
         if self._via_reached and pos_err < c.stop_tolerance_m and rot_err < c.stop_tolerance_rad:
             return np.array([[0, 0, 0, 0, 0, 0, STOP_TOKEN]], dtype=float)
         speed = c.fine_speed if self._via_reached and pos_err < c.fine_distance else c.speed

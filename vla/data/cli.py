@@ -40,6 +40,8 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
     run = {"task": task, "placements": placements, "failure_share": failure_share, "seed": seed,
            "fps": config.fps, "image_size": [config.image_height, config.image_width],
            "noise_m": config.noise_m, "stop_after": config.stop_after}
+    if config.takeover_checkpoint is not None:
+        run["takeover"] = {"checkpoint": config.takeover_checkpoint, "after_s": list(config.takeover_after_s)}
     run_file = out / _RUN_FILE
     if run_file.exists():
         before = json.loads(run_file.read_text())

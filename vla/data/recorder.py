@@ -21,10 +21,11 @@ from schemas.messages import (CameraImage, DropMonitorCommand, Mode, ModeAnnounc
 from services.common.config import Frozen, load_config
 from services.robot_bridge.core import BridgeCore, CommandRefused
 from services.robot_bridge.motion import MotionLimits
-from services.robot_bridge.service import BridgeConfig, truth_message
+from services.robot_bridge.service import BridgeConfig, camera_image, truth_message
 from services.skills.execution import SendPath, SetDropMonitor, SkillExecution, StopArm
 from services.skills.library import Skill, load_library
 from vla.backends.scripted import ScriptedConfig, ScriptedCorrector, ScriptedPlanner
+from vla.backends.scripted_motion import error
 from vla.runtime import ChunkRunner, RuntimeConfig
 
 from .episode import CAMERAS, PHASES, SEGMENTS, Episode, encode_jpeg
@@ -65,6 +66,12 @@ class RecordConfig(Frozen):
     stop_after: Literal["end", "approach", "correction"] = "end"
     # Overrides of the bridge's motion limits (fields of MotionLimits), on top of the cell config's.
     limits: dict[str, float] = {}
+    # Expert takeover (HG-DAgger): a learned planner checkpoint drives the approach first, seeing only
+    # what the bridge publishes; the operator takes over when it emits its stop token or after a time
+    # drawn from takeover_after_s (s), and only the operator's part is recorded. The demonstrations then
+    # start where the learned policy goes wrong (hovering a few mm or degrees off, stopping too early).
+    takeover_checkpoint: str | None = None
+    takeover_after_s: tuple[float, float] = (2.0, 12.0)
 
 
 @dataclass
@@ -144,6 +151,14 @@ class EpisodeRecorder:
         core = bridge.core.model_copy(update={"dt": self.cell.config.timestep, "obs_hz": config.fps})
         self.core = BridgeCore(core, self.cell, MotionLimits(**{**bridge.limits, **config.limits}))
         self.runtime = RuntimeConfig()
+        self.cameras = bridge.cameras
+        self.learner = None
+        if config.takeover_checkpoint is not None:
+            from vla.backends.torch_policy import TorchBackend
+            from vla.checkpoints import resolve_checkpoint
+
+            backend = TorchBackend(resolve_checkpoint(config.takeover_checkpoint), "planner", self.runtime.rate_hz)
+            self.learner = ChunkRunner(backend, self.runtime)
 
     def close(self) -> None:
         self.cell.close()
@@ -177,6 +192,10 @@ class _Run:
         self.obs_seq = self.truth_seq = 0
         self.next_infer_t = 0.0
         self.instruction = INSTRUCTIONS[spec.task]
+        # With a learned planner first (takeover), frames are taken only once the operator has control.
+        self.recording = rec.learner is None
+        self.takeover_at = float(rng.uniform(*self.config.takeover_after_s))
+        self.takeover: dict = {}
 
     # --- control hand-overs ----------------------------------------------------------------------
 
@@ -205,7 +224,7 @@ class _Run:
         self.cell.reset(self.spec.task, self.spec.placement)
         self.core.reset_robot()
         t0 = self.cell.time
-        self.give_to_policy(self.planner, Mode.PLANNER, "planner", "approach")
+        self.give_to_policy(self.rec.learner or self.planner, Mode.PLANNER, "planner", "approach")
         while not self.ended:
             out = self.core.step()
             if self.execution is not None:
@@ -216,10 +235,12 @@ class _Run:
                 if out.drop is not None:
                     self.perform(self.execution.on_drop(out.drop))
                 self.after_skill_update()
-            if out.obs_due and not self.ended:
+            if out.obs_due and not self.ended and self.recording:
                 segment = self.execution.current.phase if self.execution is not None and self.execution.active else "none"
                 self.frames.add(self.cell, self.core.executor.commanded_pose(), self.phase, segment, self.config)
-            if self.policy is not None and self.policy_due():
+            if self.policy is not None and self.policy is self.rec.learner and self.policy_due():
+                self.learner_tick(t0)
+            elif self.policy is not None and self.policy_due():
                 self.policy_tick()
             if self.cell.time - t0 > self.config.max_time_s and not self.ended:
                 self.ended = "time limit"
@@ -248,6 +269,30 @@ class _Run:
             self.next_infer_t = self.cell.time + len(decision.steps) * self.policy.step_dt
             self.core.servo(ServoChunk(source=self.controller, epoch=self.epoch, obs_seq=obs.seq,
                                        dt=self.policy.step_dt, steps=decision.steps.tolist()))
+
+    def learner_tick(self, t0: float) -> None:
+        """The learned planner's inference on what the bridge would publish; the operator takes over at
+        its stop token or once the drawn time has passed."""
+        self.obs_seq += 1
+        cams = self.rec.cameras
+        images = [camera_image(n, self.cell.render(n, cams.width, cams.height), cams.jpeg_quality) for n in cams.names]
+        obs = Observation(t=self.cell.time, seq=self.obs_seq, state=self.core.state(), images=images)
+        decision = self.policy.act(obs)
+        because = "stop" if decision.stop else "time" if self.cell.time - t0 >= self.takeover_at else ""
+        if because:
+            pos, rot = error(self.cell.tcp_pose(), np.asarray(self.cell.pregrasp_pose()))
+            self.takeover = {"because": because, "t_s": round(self.cell.time - t0, 3),
+                             "error_mm": round(pos * 1000.0, 2), "error_deg": round(float(np.rad2deg(rot)), 2),
+                             "checkpoint": self.config.takeover_checkpoint}
+            self.recording = True
+            self.give_to_policy(self.planner, Mode.PLANNER, "planner", "approach")
+        elif decision.steps is not None:
+            self.next_infer_t = self.cell.time + len(decision.steps) * self.policy.step_dt
+            try:
+                self.core.servo(ServoChunk(source=self.controller, epoch=self.epoch, obs_seq=obs.seq,
+                                           dt=self.policy.step_dt, steps=decision.steps.tolist()))
+            except CommandRefused:
+                self.next_infer_t = self.cell.time  # an out-of-limits chunk moves nothing: infer again
 
     def perform(self, actions) -> None:
         try:
@@ -297,4 +342,6 @@ class _Run:
             "success": bool(truth.get("component_placed", False)),
             "truth_flags": {k: bool(v) for k, v in truth.items() if isinstance(v, (bool, np.bool_))},
         }
+        if self.takeover:
+            meta["takeover"] = self.takeover
         return Episode(frames, self.frames.images, meta)
