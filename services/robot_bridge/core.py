@@ -216,7 +216,7 @@ class BridgeCore:
     def step(self) -> StepOutput:
         out = StepOutput()
         now = self.robot.time
-        setpoint = self.executor.tick(self.robot.tcp_pose())
+        setpoint = self.executor.tick(None if self.executor.has_pose else self.robot.tcp_pose())
         if setpoint.gripper is not None:
             self._command_gripper(setpoint.gripper)
         if setpoint.active:

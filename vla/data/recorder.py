@@ -286,6 +286,9 @@ class _Run:
                              "checkpoint": self.config.takeover_checkpoint}
             self.recording = True
             self.give_to_policy(self.planner, Mode.PLANNER, "planner", "approach")
+            # the first frame is the state taken over: the operator may stop at once (the learned
+            # policy stopped within its tolerance), and that is a stop example too
+            self.frames.add(self.cell, self.core.executor.commanded_pose(), self.phase, "none", self.config)
         elif decision.steps is not None:
             self.next_infer_t = self.cell.time + len(decision.steps) * self.policy.step_dt
             try:

@@ -82,6 +82,11 @@ class MotionExecutor:
             return self._servo.reference_pose()
         return None if self._pose is None else self._pose.copy()
 
+    @property
+    def has_pose(self) -> bool:
+        """False until a reset or a first tick with the measured pose: ``tick`` needs one then."""
+        return self._pose is not None
+
     def reset(self, pose: np.ndarray) -> None:
         """Forget every command and hold ``pose`` (6,)."""
         self.stop(controlled=False)

@@ -20,7 +20,8 @@ from .arm import ArmController
 from .config import SimConfig
 from .errors import SceneError, SimError
 from .placements import Placement
-from .render import CameraRenderer
+from .render import COLLISION_GROUP, CameraRenderer
+from .render_proxy import add_render_proxies
 from .scene import (
     GRIPPER_ACTUATOR,
     GRIPPER_DRIVER_JOINT,
@@ -77,7 +78,12 @@ class SimCell:
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
         self._tasks: dict[str, Task] = {"cpu": CpuTask(), "ram": RamTask()}
-        self.model = build_spec(self.config, list(self._tasks.values())).compile()
+        spec = build_spec(self.config, list(self._tasks.values()))
+        self.model = spec.compile()
+        if self.config.render_proxy_cell_m > 0.0:
+            add_render_proxies(spec, self.model, self.config.render_proxy_min_faces, self.config.render_proxy_cell_m,
+                               COLLISION_GROUP)
+            self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         for task in self._tasks.values():
             task.bind(self.model)

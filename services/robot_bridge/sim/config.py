@@ -42,6 +42,11 @@ class SimConfig(BaseModel):
     image_width: int = Field(256, ge=16)  # default render width (pixels)
     image_height: int = Field(256, ge=16)  # default render height (pixels)
     render_mode: RenderMode = "collision"  # collision geoms only (fast) or visual meshes
+    # Collision meshes of at least render_proxy_min_faces faces are drawn from a copy simplified on a
+    # grid of render_proxy_cell_m (m): the 2F-85's base and mount, 56k triangles, at 1 mm within 0.9 mm
+    # of their shape and 14k triangles. Physics keeps the originals. 0 draws the originals.
+    render_proxy_cell_m: float = Field(0.001, ge=0.0, le=0.01)
+    render_proxy_min_faces: int = Field(5000, ge=4)
     wrist_fovy_deg: float = Field(58.0, gt=10.0, lt=170.0)  # vertical field of view, RealSense D435i-like
     side_fovy_deg: float = Field(45.0, gt=10.0, lt=170.0)  # vertical field of view of the fixed side camera
     wrist_incline_deg: float = Field(30.0, ge=0.0, le=80.0)  # camera tilt from the approach axis toward the fingers

@@ -8,8 +8,8 @@ import numpy as np
 from .config import RenderMode
 from .errors import SimError
 
-_VISUAL_GROUP = 2
-_COLLISION_GROUP = 3
+VISUAL_GROUP = 2
+COLLISION_GROUP = 3
 
 
 class CameraRenderer:
@@ -37,6 +37,6 @@ class CameraRenderer:
 
 def _scene_option(mode: RenderMode) -> mujoco.MjvOption:
     option = mujoco.MjvOption()
-    option.geomgroup[_VISUAL_GROUP] = int(mode == "visual")
-    option.geomgroup[_COLLISION_GROUP] = int(mode == "collision")
+    option.geomgroup[VISUAL_GROUP] = int(mode == "visual")
+    option.geomgroup[COLLISION_GROUP] = int(mode == "collision")
     return option
