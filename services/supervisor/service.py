@@ -32,6 +32,9 @@ class SupervisorConfig(Frozen):
     request_timeout_s: float = 3.0
     # Episode time limit on the bridge clock (s).
     episode_time_limit_s: float = 240.0
+    # The planner's and the corrector's phases fail after this long without their stop token (s).
+    planner_time_limit_s: float = 60.0
+    corrector_time_limit_s: float = 90.0
     # Corrections allowed per episode.
     max_corrector_attempts: int = 2
     # Backend names written into reports (what the planner and corrector services run).
@@ -63,6 +66,8 @@ class SupervisorService(Service):
         self.config = cell.section(self.name, SupervisorConfig)
         self.machine = SupervisorStateMachine(_Chooser(self), LoopConfig(
             episode_time_limit_s=self.config.episode_time_limit_s,
+            planner_time_limit_s=self.config.planner_time_limit_s,
+            corrector_time_limit_s=self.config.corrector_time_limit_s,
             max_corrector_attempts=self.config.max_corrector_attempts))
         self.truth_log = TruthLog()
         self.truth: GroundTruth | None = None

@@ -29,6 +29,10 @@ class LoopConfig:
     """Limits and wiring of an episode."""
 
     episode_time_limit_s: float = 300.0  # an episode still active after this long fails (bridge clock)
+    # A policy holding control this long without its stop token fails the episode (bridge clock, s):
+    # a planner hovering a few mm off never stops, and should not use up the whole episode.
+    planner_time_limit_s: float = 60.0
+    corrector_time_limit_s: float = 90.0
     max_corrector_attempts: int = 2  # corrections per episode; the next correctable failure fails it
     # Services that must be alive to start, and to keep running, an episode of each kind.
     selfvla_services: tuple[str, ...] = ("robot_bridge", "planner", "skills", "corrector")
@@ -223,11 +227,19 @@ class SupervisorStateMachine:
     # --- watchdogs ---------------------------------------------------------------------------------
 
     def tick(self, t: float) -> Transition:
-        """Time passes: an active episode over its time limit fails."""
-        if self.mode not in ACTIVE or t - self.episode.t_start <= self.config.episode_time_limit_s:
+        """Time passes: an active episode over its time limit, or a policy over its phase's, fails."""
+        if self.mode not in ACTIVE:
             return Transition(True, "")
-        why = f"time limit: {t - self.episode.t_start:.1f} s > {self.config.episode_time_limit_s:.1f} s"
-        return Transition(True, "failed", tuple(self._fail(t, why)))
+        if t - self.episode.t_start > self.config.episode_time_limit_s:
+            why = f"time limit: {t - self.episode.t_start:.1f} s > {self.config.episode_time_limit_s:.1f} s"
+            return Transition(True, "failed", tuple(self._fail(t, why)))
+        limit = {Mode.PLANNER: self.config.planner_time_limit_s,
+                 Mode.CORRECTOR: self.config.corrector_time_limit_s}.get(self.mode)
+        phase_start = self.episode.timeline[-1].t_start if self.episode.timeline else self.episode.t_start
+        if limit is not None and t - phase_start > limit:
+            why = f"{self.mode.value} time limit: no stop token in {t - phase_start:.1f} s > {limit:.1f} s"
+            return Transition(True, "failed", tuple(self._fail(t, why)))
+        return Transition(True, "")
 
     def service_alive(self, service: str) -> None:
         self.alive.add(service)

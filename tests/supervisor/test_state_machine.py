@@ -187,6 +187,23 @@ def test_episode_time_limit():
     assert machine().tick(1e6).actions == ()  # idle: no limit
 
 
+def test_a_policy_without_its_stop_token_fails_at_its_phase_limit():
+    sm = machine(LoopConfig(episode_time_limit_s=300.0, planner_time_limit_s=30.0, corrector_time_limit_s=40.0))
+    sm.run(0.0, "cpu")
+    assert sm.tick(29.0).actions == ()
+    tr = sm.tick(31.0)
+    assert sm.mode is Mode.FAILED and of(StopArm, tr)[0].controlled
+    assert sm.episode.ended_because.startswith("planner time limit")
+    sm = machine(LoopConfig(episode_time_limit_s=300.0, planner_time_limit_s=30.0, corrector_time_limit_s=40.0))
+    sm.run(0.0, "cpu")
+    sm.planner_stop(20.0, sm.epoch)
+    sm.skill_failed(45.0, "full", "grasp_failed", 9)
+    assert sm.mode is Mode.CORRECTOR
+    assert sm.tick(84.0).actions == ()  # 39 s in the corrector (and 84 s over the planner's limit)
+    sm.tick(86.0)
+    assert sm.mode is Mode.FAILED and sm.episode.ended_because.startswith("corrector time limit")
+
+
 def test_abort_is_a_controlled_stop():
     sm = machine()
     assert not sm.abort(0.0).ok
