@@ -214,10 +214,8 @@ class BridgeService(Service):
         if not self._obs_pub.matching_status.matching:
             return  # nobody listens: skip the rendering
         self._obs_seq += 1
-        cams = self.config.cameras
-        images = [camera_image(name, self.sim.render(name, cams.width, cams.height), cams.jpeg_quality)
-                  for name in cams.names]
-        obs = Observation(t=self.core.robot.time, seq=self._obs_seq, state=self.core.state(), images=images)
+        obs = Observation(t=self.core.robot.time, seq=self._obs_seq, state=self.core.state(),
+                          images=camera_images(self.sim, self.config.cameras))
         self._obs_pub.put(codec.encode(obs))
         if force:
             self._awaiting_obs, self._awaiting_since = self._obs_seq, time.monotonic()
@@ -271,6 +269,12 @@ def camera_image(camera: str, rgb: np.ndarray, quality: int) -> CameraImage:
     if not ok:
         raise RuntimeError("JPEG encoding failed")
     return CameraImage(camera=camera, width=rgb.shape[1], height=rgb.shape[0], jpeg=buf.tobytes())
+
+
+def camera_images(sim, cameras: CameraConfig) -> list[CameraImage]:
+    """Every configured camera, rendered now and JPEG-encoded: what an observation carries."""
+    return [camera_image(name, sim.render(name, cameras.width, cameras.height), cameras.jpeg_quality)
+            for name in cameras.names]
 
 
 def make_sim(config: BridgeConfig):

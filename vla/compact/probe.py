@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from schemas.messages import Mode, ModeAnnouncement, Observation, ServoChunk
 from services.robot_bridge.core import CommandRefused
-from services.robot_bridge.service import BridgeConfig, camera_image
+from services.robot_bridge.service import BridgeConfig, camera_images
 from services.robot_bridge.sim import placements
 from vla.backends.scripted_motion import error
 from vla.backends.torch_policy import TorchBackend
@@ -53,8 +53,7 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: st
                 if cell.time + 1e-6 < next_t and core.moving:
                     continue
                 seq += 1
-                images = [camera_image(n, cell.render(n, cams.width, cams.height), cams.jpeg_quality) for n in cams.names]
-                obs = Observation(t=cell.time, seq=seq, state=core.state(), images=images)
+                obs = Observation(t=cell.time, seq=seq, state=core.state(), images=camera_images(cell, cams))
                 start = time.perf_counter()
                 decision = runner.act(obs)
                 latencies.append((time.perf_counter() - start) * 1000.0)

@@ -21,7 +21,7 @@ from schemas.messages import (CameraImage, DropMonitorCommand, Mode, ModeAnnounc
 from services.common.config import Frozen, load_config
 from services.robot_bridge.core import BridgeCore, CommandRefused
 from services.robot_bridge.motion import MotionLimits
-from services.robot_bridge.service import BridgeConfig, camera_image, truth_message
+from services.robot_bridge.service import BridgeConfig, camera_images, truth_message
 from services.skills.execution import SendPath, SetDropMonitor, SkillExecution, StopArm
 from services.skills.library import Skill, load_library
 from vla.backends.scripted import ScriptedConfig, ScriptedCorrector, ScriptedPlanner
@@ -274,9 +274,8 @@ class _Run:
         """The learned planner's inference on what the bridge would publish; the operator takes over at
         its stop token or once the drawn time has passed."""
         self.obs_seq += 1
-        cams = self.rec.cameras
-        images = [camera_image(n, self.cell.render(n, cams.width, cams.height), cams.jpeg_quality) for n in cams.names]
-        obs = Observation(t=self.cell.time, seq=self.obs_seq, state=self.core.state(), images=images)
+        obs = Observation(t=self.cell.time, seq=self.obs_seq, state=self.core.state(),
+                          images=camera_images(self.cell, self.rec.cameras))
         decision = self.policy.act(obs)
         because = "stop" if decision.stop else "time" if self.cell.time - t0 >= self.takeover_at else ""
         if because:
