@@ -48,25 +48,30 @@ def _run_path(core: BridgeCore, on_step=None, max_steps: int = 100_000) -> None:
 
 def speed(size: int = 128, policy_hz: float = 10.0) -> dict:
     """Real-time factor in fast pacing over a whole CPU reference skill, both cameras rendered at the
-    policy rate."""
+    policy rate the way the bridge renders them (captured on the simulation thread, rasterised on the
+    render thread). ``render_blocked_s``: time the simulation thread spent capturing scenes or waiting
+    for the render thread."""
     sim, core = _core("cpu", 0, policy_hz)
-    render_s, frames = 0.0, 0
+    blocked_s, frames = 0.0, 0
 
     def render(out):
-        nonlocal render_s, frames
+        nonlocal blocked_s, frames
+        r0 = time.perf_counter()
         if out.obs_due:
-            r0 = time.perf_counter()
-            for cam in ("wrist", "side"):
-                sim.render(cam, size, size)
-            render_s += time.perf_counter() - r0
-            frames += 1
+            sim.render_async(None, size, size)
+        frames += len(sim.rendered())
+        blocked_s += time.perf_counter() - r0
 
+    sim.render_async(None, size, size)  # start the render thread (its GL context) before the clock
+    sim.rendered(wait=True)
     core.path(_reference_path(sim))
     t_sim, t0 = sim.time, time.perf_counter()
     _run_path(core, render)
+    frames += len(sim.rendered(wait=True))
     wall, simulated = time.perf_counter() - t0, sim.time - t_sim
+    sim.close()
     return {"sim_s": round(simulated, 2), "wall_s": round(wall, 2), "realtime_factor": round(simulated / wall, 2),
-            "render_share": round(render_s / wall, 3), "frames": frames, "image": f"{size}x{size}",
+            "render_blocked_s": round(blocked_s, 2), "frames": frames, "cameras": 2, "image": f"{size}x{size}",
             "policy_hz": policy_hz, "target_realtime_factor": 5.0}
 
 

@@ -179,6 +179,8 @@ class BridgeService(Service):
             if self.config.pacing == "fast" and self._policy_tick_due():
                 self._publish_obs(force=True)  # the policy's turn: ask it with a fresh observation
                 break
+        if self.sim is not None:
+            self._publish_rendered(wait=self._awaiting_obs is not None)
 
     def _policy_tick_due(self) -> bool:
         """Fast pacing: a policy holds authority and its last chunk has run out."""
@@ -211,14 +213,21 @@ class BridgeService(Service):
             self._sim_extras()
 
     def _publish_obs(self, force: bool = False) -> None:
+        """Capture the cameras and the state now; the render thread rasterises the images while the
+        simulation steps on, and ``_publish_rendered`` sends the observation once they are done."""
         if not self._obs_pub.matching_status.matching:
             return  # nobody listens: skip the rendering
         self._obs_seq += 1
-        obs = Observation(t=self.core.robot.time, seq=self._obs_seq, state=self.core.state(),
-                          images=camera_images(self.sim, self.config.cameras))
-        self._obs_pub.put(codec.encode(obs))
+        cams = self.config.cameras
+        self.sim.render_async((self._obs_seq, self.core.state()), cams.width, cams.height)
         if force:
             self._awaiting_obs, self._awaiting_since = self._obs_seq, time.monotonic()
+
+    def _publish_rendered(self, wait: bool = False) -> None:
+        cams = self.config.cameras
+        for (seq, state), rgb in self.sim.rendered(wait):
+            images = [camera_image(name, rgb[name], cams.jpeg_quality) for name in cams.names]
+            self._obs_pub.put(codec.encode(Observation(t=state.t, seq=seq, state=state, images=images)))
 
     def _sim_extras(self) -> None:
         sim = self.sim

@@ -20,7 +20,7 @@ from .arm import ArmController
 from .config import SimConfig
 from .errors import SceneError, SimError
 from .placements import Placement
-from .render import COLLISION_GROUP, CameraRenderer
+from .render import COLLISION_GROUP, CameraRenderer, RenderThread
 from .render_proxy import add_render_proxies
 from .scene import (
     GRIPPER_ACTUATOR,
@@ -95,6 +95,7 @@ class SimCell:
         self._left_pads = {self.model.geom(n).id for n in LEFT_PADS}
         self._right_pads = {self.model.geom(n).id for n in RIGHT_PADS}
         self._renderer = CameraRenderer(self.model, (WRIST_CAMERA, SIDE_CAMERA))
+        self._render_thread: RenderThread | None = None
         home, ok = self._arm.solve(HOME_TCP, _SEED_Q)
         if not ok:
             raise SceneError("home pose unreachable")
@@ -314,8 +315,23 @@ class SimCell:
         h = height or self.config.image_height
         return self._renderer.render(self.data, camera, w, h, self.config.render_mode)
 
+    def render_async(self, payload: object = None, width: int | None = None, height: int | None = None) -> None:
+        """Capture both cameras now and render them on the render thread (started on first use);
+        ``rendered`` hands the images back with ``payload``."""
+        if self._render_thread is None:
+            self._render_thread = RenderThread(self.model, (WRIST_CAMERA, SIDE_CAMERA), self.config.render_mode)
+        self._render_thread.submit(self.data, width or self.config.image_width, height or self.config.image_height,
+                                   payload)
+
+    def rendered(self, wait: bool = False) -> list[tuple[object, dict[str, np.ndarray]]]:
+        """``(payload, {camera: rgb})`` of the finished ``render_async`` calls, oldest first."""
+        return [] if self._render_thread is None else self._render_thread.finished(wait)
+
     def close(self) -> None:
         self._renderer.close()
+        if self._render_thread is not None:
+            self._render_thread.close()
+            self._render_thread = None
 
     # --- perturbations ---------------------------------------------------------------------------
 

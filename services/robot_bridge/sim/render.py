@@ -1,6 +1,10 @@
-"""Offscreen rendering of the cell's cameras, one reused ``mujoco.Renderer`` per image size."""
+"""Offscreen rendering of the cell's cameras: on the calling thread (one reused ``mujoco.Renderer``
+per image size), or on a render thread of its own while physics steps on (:class:`RenderThread`)."""
 
 from __future__ import annotations
+
+import queue
+import threading
 
 import mujoco
 import numpy as np
@@ -40,3 +44,114 @@ def _scene_option(mode: RenderMode) -> mujoco.MjvOption:
     option.geomgroup[VISUAL_GROUP] = int(mode == "visual")
     option.geomgroup[COLLISION_GROUP] = int(mode == "collision")
     return option
+
+
+_FAILED = object()
+
+
+class RenderThread:
+    """Camera images rasterised on a thread of its own, so physics steps on meanwhile (the CPU
+    rasteriser costs ~4-5 ms a frame, as much as 40 physics steps).
+
+    ``submit`` runs on the simulation thread: it captures every camera's scene from ``data`` at that
+    instant (``mjv_updateScene``: geom poses copied out, ~0.01 ms) together with the caller's
+    ``payload``. The thread, owning its own GL context, renders the captured scenes in order;
+    ``finished`` hands back ``(payload, {camera: rgb})`` in submission order. At most ``depth`` jobs
+    wait: a caller that submits faster than frames render blocks in ``submit`` (no frame is dropped).
+    """
+
+    def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], mode: RenderMode, depth: int = 2):
+        self._model = model
+        self._cameras = cameras
+        self._camera_ids = {c: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in cameras}
+        self._option = _scene_option(mode)
+        self._perturb = mujoco.MjvPerturb()
+        # one scene per camera per job slot: a slot is reused only once its job has been rendered
+        self._free: queue.Queue = queue.Queue()
+        for _ in range(depth + 1):
+            self._free.put({c: mujoco.MjvScene(model, maxgeom=2000) for c in cameras})
+        self._jobs: queue.Queue = queue.Queue()
+        self._done: queue.Queue = queue.Queue()
+        self._error: BaseException | None = None
+        self._pending = 0
+        self._started = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="camera-render", daemon=True)
+        self._thread.start()
+        self._started.wait()
+        if self._error is not None:
+            raise SimError(f"render thread failed to start: {self._error}")
+
+    @property
+    def pending(self) -> int:
+        """Jobs submitted and not yet handed back by ``finished``."""
+        return self._pending
+
+    def submit(self, data: mujoco.MjData, width: int, height: int, payload: object = None) -> None:
+        self._raise_if_failed()
+        scenes = self._free.get()
+        for name, scene in scenes.items():
+            camera = mujoco.MjvCamera()
+            camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+            camera.fixedcamid = self._camera_ids[name]
+            mujoco.mjv_updateScene(self._model, data, self._option, self._perturb, camera,
+                                   mujoco.mjtCatBit.mjCAT_ALL, scene)
+        self._pending += 1
+        self._jobs.put((scenes, width, height, payload))
+
+    def finished(self, wait: bool = False) -> list[tuple[object, dict[str, np.ndarray]]]:
+        """Rendered jobs, oldest first; ``wait``: block until every submitted job is done."""
+        out = []
+        while self._pending > 0:
+            try:
+                item = self._done.get(block=wait, timeout=10.0 if wait else None)
+            except queue.Empty:
+                if wait:
+                    self._raise_if_failed()
+                    raise SimError("render thread did not finish a frame in 10 s") from None
+                break
+            self._pending -= 1
+            if item is _FAILED:
+                break
+            out.append(item)
+        self._raise_if_failed()
+        return out
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self._jobs.put(None)
+            self._thread.join(timeout=10.0)
+
+    def _raise_if_failed(self) -> None:
+        if self._error is not None:
+            raise SimError(f"render thread failed: {self._error!r}")
+
+    def _run(self) -> None:
+        try:
+            width, height = self._model.vis.global_.offwidth, self._model.vis.global_.offheight
+            gl = mujoco.GLContext(width, height)
+            gl.make_current()
+            context = mujoco.MjrContext(self._model, mujoco.mjtFontScale.mjFONTSCALE_150)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, context)
+        except BaseException as exc:  # noqa: BLE001 - reported to the simulation thread
+            self._error = exc
+            self._started.set()
+            return
+        self._started.set()
+        try:
+            while (job := self._jobs.get()) is not None:
+                scenes, w, h, payload = job
+                rect = mujoco.MjrRect(0, 0, w, h)
+                images = {}
+                for name, scene in scenes.items():
+                    rgb = np.empty((h, w, 3), dtype=np.uint8)
+                    mujoco.mjr_render(rect, scene, context)
+                    mujoco.mjr_readPixels(rgb, None, rect, context)
+                    images[name] = np.flipud(rgb)
+                self._free.put(scenes)
+                self._done.put((payload, images))
+        except BaseException as exc:  # noqa: BLE001
+            self._error = exc
+            self._done.put(_FAILED)  # wakes a waiting caller, who raises
+        finally:
+            context.free()
+            gl.free()
