@@ -32,6 +32,7 @@ class ArmController:
         self._model = model
         self._config = config
         self._ik_data = mujoco.MjData(model)  # scratch state for IK; never stepped
+        self._kinematics_q = np.full(6, np.nan)  # the joints self._ik_data's kinematics were computed for
         self._site = model.site(TCP_SITE).id
         joints = [model.joint(name) for name in ARM_JOINTS]
         self._qadr = np.array([j.qposadr[0] for j in joints])
@@ -155,8 +156,11 @@ class ArmController:
         data.qvel[self._dofs] = 0.0
 
     def _kinematics(self, q: np.ndarray) -> None:
+        if np.array_equal(q, self._kinematics_q):
+            return  # e.g. the Jacobian at the pose IK just converged at
         self._ik_data.qpos[self._qsel] = q
         mujoco.mj_kinematics(self._model, self._ik_data)
+        self._kinematics_q[:] = q
 
     def _pose_error(self, goal_pos: np.ndarray) -> None:
         """``self._err`` = goal - current: position, then the base-frame rotation vector turning the
