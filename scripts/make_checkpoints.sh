@@ -24,17 +24,22 @@ $B/selfvla record --task ram --episodes 150 --placements random --noise-mm 2 $YA
 $B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full"
 $B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full"
 
-APPROACHES=("$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full)
-$B/selfvla dataset build --raw "${APPROACHES[@]}" --kinds planner --hz 10 --out "$W/built0"
+$B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
 
-# round 0: the planner from the operator's demonstrations alone
-$B/selfvla train --role planner --hz 10 --data "$W/built0/planner_10hz" --steps 4000 --threads 2 --seed 0 --image-size 96 --out "$W/planner_round0_10hz.pt"
-# expert takeovers (HG-DAgger): round 0 approaches, the operator takes over at its stop token or after
-# 2-12 s, and only the operator's correction is recorded
-$B/selfvla record --task ram --episodes 800 --placements random --stop-after approach --seed 31 --takeover "$W/planner_round0_10hz.pt" --out "$W/raw/ram_takeover"
-$B/selfvla record --task cpu --episodes 400 --placements random --stop-after approach --seed 31 --takeover "$W/planner_round0_10hz.pt" --out "$W/raw/cpu_takeover"
-$B/selfvla dataset build --raw "${APPROACHES[@]}" "$W"/raw/{ram,cpu}_takeover --kinds planner --hz 10 --out "$W/built"
 $B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 4000 --threads 2 --seed 0 --image-size 96 --out vla/checkpoints/planner_10hz.pt
 $B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/corrector_10hz.pt
 $B/selfvla train --role e2e --hz 10 --data "$W/built/e2e_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_10hz.pt
+
+# 30 Hz: the same recordings at the recording rate (the 30 Hz planner at 64x64 images: three times the frames)
+$B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full --kinds planner --hz 30 --out "$W/built"
+$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 30 --out "$W/built"
+$B/selfvla train --role planner --hz 30 --data "$W/built/planner_30hz" --steps 4000 --threads 2 --seed 0 --out vla/checkpoints/planner_30hz.pt
+$B/selfvla train --role corrector --hz 30 --data "$W/built/corrector_30hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/corrector_30hz.pt
+$B/selfvla train --role e2e --hz 30 --data "$W/built/e2e_30hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_30hz.pt
+
+# the paper's out-of-distribution finding: a planner trained on the 8 fixed placements only
+$B/selfvla record --task cpu --episodes 80 --placements paper8 --noise-mm 2 $KICKS --stop-after approach --seed 41 --out "$W/raw/cpu_paper8"
+$B/selfvla record --task ram --episodes 80 --placements paper8 --noise-mm 2 $KICKS --stop-after approach --seed 41 --out "$W/raw/ram_paper8"
+$B/selfvla dataset build --raw "$W"/raw/{cpu,ram}_paper8 --kinds planner --hz 10 --out "$W/built_paper8"
+$B/selfvla train --role planner --hz 10 --data "$W/built_paper8/planner_10hz" --steps 2000 --threads 1 --seed 0 --image-size 96 --out vla/checkpoints/planner_paper8_10hz.pt
