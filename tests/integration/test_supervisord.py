@@ -73,16 +73,24 @@ def test_up_status_kill_restart_down(cell_procs):
             assert time.monotonic() < deadline, bridge
             time.sleep(0.1)
         assert bridge["alive"] and bridge["rejected_by_reason"] == {"malformed": 1, "invalid": 1}
-        events = session.liveliness().declare_subscriber(cell.keys.alive("planner"), zenoh.handlers.FifoChannel(16))
+        # with history the subscriber first gets the live token: once it has, the subscription is in
+        # place at the router and the kill's DELETE cannot slip past it (it did under load)
+        events = session.liveliness().declare_subscriber(cell.keys.alive("planner"), zenoh.handlers.FifoChannel(16),
+                                                         history=True)
+
+        def next_kinds(n: int, timeout_s: float) -> list:
+            kinds, deadline = [], time.monotonic() + timeout_s
+            while len(kinds) < n and time.monotonic() < deadline:
+                sample = events.try_recv()
+                if sample is None:
+                    time.sleep(0.02)
+                    continue
+                kinds.append(sample.kind)
+            return kinds
+
+        assert next_kinds(1, 20) == [zenoh.SampleKind.PUT]
         os.kill(pids["planner"], signal.SIGKILL)
-        kinds = []
-        deadline = time.monotonic() + 60
-        while len(kinds) < 2 and time.monotonic() < deadline:
-            sample = events.try_recv()
-            if sample is None:
-                time.sleep(0.02)
-                continue
-            kinds.append(sample.kind)
+        kinds = next_kinds(2, 60)
         assert kinds == [zenoh.SampleKind.DELETE, zenoh.SampleKind.PUT], kinds
         assert cell_status(session, cell)["services"]["planner"]["alive"]
     deadline = time.monotonic() + 30
