@@ -10,9 +10,10 @@ from .episodes import ALL, fast_cell, run_episode
 
 
 def test_shipped_checkpoints_are_complete_and_small():
-    for name in ("planner_10hz", "corrector_10hz", "e2e_10hz"):
+    for name in ("planner_10hz", "corrector_10hz", "e2e_10hz", "planner_30hz", "corrector_30hz", "e2e_30hz",
+                 "planner_paper8_10hz"):
         ck = Checkpoint.load(resolve_checkpoint(name))
-        assert ck.hz == 10.0 and ck.role == name.split("_")[0]
+        assert ck.hz == float(name.rsplit("_", 1)[1].removesuffix("hz")) and ck.role == name.split("_")[0]
         assert len(ck.meta["data_hash"]) == 64 and ck.meta["command"].startswith("selfvla train")
         assert resolve_checkpoint(name).stat().st_size < 10e6
 
