@@ -151,6 +151,8 @@ class BridgeService(Service):
     def _on_reset(self, request: SimReset) -> ControlReply:
         if self.core.moving:
             return ControlReply(ok=False, message="the arm is moving: stop it before a reset")
+        self.sim.rendered(wait=True)  # frames still rendering show the old episode: never published
+        self._awaiting_obs = None
         reset_sim(self.sim, request.task, request.split, request.seed)
         self.core.reset_robot()
         self._realign_clock()
