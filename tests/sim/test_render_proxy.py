@@ -47,7 +47,7 @@ def test_vertex_clustering_keeps_the_shape_within_a_cell_with_far_fewer_faces():
 
 
 def test_the_gripper_is_drawn_from_lighter_copies_with_the_same_images_and_physics():
-    plain, light = SimCell(SimConfig(render_proxy_cell_m=0.0)), SimCell(SimConfig(render_proxy_cell_m=0.001))
+    plain, light = SimCell(SimConfig(render_proxy_cell_m=0.0)), SimCell(SimConfig())
     try:
         m0, m1 = plain.model, light.model
         faces = lambda m, g: int(m.mesh_facenum[m.geom_dataid[g]])  # noqa: E731

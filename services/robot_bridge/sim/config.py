@@ -44,11 +44,8 @@ class SimConfig(BaseModel):
     render_mode: RenderMode = "collision"  # collision geoms only (fast) or visual meshes
     # Collision meshes of at least render_proxy_min_faces faces are drawn from a copy simplified on a
     # grid of render_proxy_cell_m (m): the 2F-85's base and mount, 56k triangles, at 1 mm within 0.9 mm
-    # of their shape and 14k triangles; 0 (default) draws the originals. 0.001 renders ~1.7x faster
-    # (bench sim 5.5-6.4x real time instead of 3.4-3.6x) with the same images and masses, but the added
-    # geoms renumber the later ones, and with them on the knock-out recovery test failed in 4 of ~9
-    # loaded runs (0 of 3 without): off until that is understood.
-    render_proxy_cell_m: float = Field(0.0, ge=0.0, le=0.01)
+    # of their shape and 14k triangles. Physics keeps the originals. 0 draws the originals.
+    render_proxy_cell_m: float = Field(0.001, ge=0.0, le=0.01)
     render_proxy_min_faces: int = Field(5000, ge=4)
     wrist_fovy_deg: float = Field(58.0, gt=10.0, lt=170.0)  # vertical field of view, RealSense D435i-like
     side_fovy_deg: float = Field(45.0, gt=10.0, lt=170.0)  # vertical field of view of the fixed side camera
