@@ -359,7 +359,8 @@ class GroundTruth(Message):
 class Perturbation(Message):
     SCHEMA = "sim.perturb"
     kind: Literal["knock_out", "grasp_failure"]
-    # knock_out: now, or at the next arming of the drop monitor; grasp_failure: the next grasp, or every one
+    # knock_out: now, or in the placement transport (robot_bridge.knock_out_transport_m after the next
+    # arming of the drop monitor); grasp_failure: the next grasp, or every one
     at: Literal["now", "placement", "every"] = "now"
 
 

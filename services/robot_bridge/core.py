@@ -62,6 +62,9 @@ class CoreConfig(Frozen):
     # Settle window, and the minimum time after a gripper command before it may count as settled (s).
     gripper_settle_window_s: float = 0.1
     gripper_min_settle_s: float = 0.25
+    # A gripper still moving this long after its command (fingers rubbing on a part) has failed: a path
+    # waiting for it stops, with the reason, instead of waiting for ever (s).
+    gripper_settle_timeout_s: float = 3.0
     # Allowed TCP workspace.
     workspace: Workspace = Workspace()
     # Drop: the width falls this far below the width held at arming, or to the empty width (m).
@@ -116,6 +119,7 @@ class BridgeCore:
         self._settle: _GripperSettle | None = None
         self.monitor_ticked = False  # the drop monitor ran in the last step
         self.released_while_armed = 0  # opening gripper commands that disarmed the drop monitor
+        self.gripper_timeouts = 0  # gripper commands that never settled (gripper_settle_timeout_s)
 
     # --- commands ------------------------------------------------------------------------------
 
@@ -224,7 +228,7 @@ class BridgeCore:
                 self.executor.stop(controlled=False)
                 out.unreachable = True
                 self._report(out, "rejected", "IK failed: target unreachable within joint limits")
-        self._track_gripper_settle(now)
+        self._track_gripper_settle(now, out)
         self._track_progress(out)
         if self.watchdog.check(now):
             self.executor.stop(controlled=True)
@@ -252,7 +256,7 @@ class BridgeCore:
         return DropEvent(t=event.t, seq=self._drop_seq, width_at_arm=float(np.clip(event.held_width, 0.0, 0.2)),
                          width=float(np.clip(event.width, 0.0, 0.2)), reason=event.reason.value)
 
-    def _track_gripper_settle(self, now: float) -> None:
+    def _track_gripper_settle(self, now: float, out: StepOutput) -> None:
         if self._settle is None:
             return
         s = self._settle
@@ -265,6 +269,13 @@ class BridgeCore:
                 max(widths) - min(widths) < self.config.gripper_settle_tolerance_m:
             self._settle = None
             self.executor.gripper_settled()
+        elif now - s.commanded_at > self.config.gripper_settle_timeout_s:
+            self._settle = None
+            self.gripper_timeouts += 1
+            if self.executor.state is MotionState.WAITING_GRIPPER:
+                self.executor.stop(controlled=True)
+                self._report(out, "stopped", f"gripper still moving {self.config.gripper_settle_timeout_s:g} s after "
+                             f"its command (width {min(widths) * 1000:.1f}-{max(widths) * 1000:.1f} mm)")
 
     def _track_progress(self, out: StepOutput) -> None:
         if self._path_id is None:

@@ -53,6 +53,10 @@ class BridgeConfig(Frozen):
     max_catchup_steps: int = 50
     # Ground-truth publication rate (Hz; simulation only, on its own key).
     truth_hz: float = 10.0
+    # A knock-out "at placement" fires once the TCP has carried the part this far (m) from where the
+    # drop monitor was armed: a drop in the transport, over the open board, not back onto the socket's
+    # lever and bracket (where a fall lands the part leaning in ways no scripted regrasp always clears).
+    knock_out_transport_m: float = Field(0.10, ge=0.0)
     # The episode the cell starts in (a sim/reset message changes it).
     task: Literal["cpu", "ram"] = "cpu"
     split: Literal["paper8", "train", "test"] = "test"
@@ -87,6 +91,7 @@ class BridgeService(Service):
         self._next_truth_t = 0.0
         self._truth_seq = 0
         self._pending_knockout = False
+        self._knockout_from: np.ndarray | None = None  # TCP position where the monitor armed
         self._held: list[tuple[float, str, Any, Any]] = []  # (wall deadline, key, command, apply)
         k = self.keys
         # Mode first: each loop turn drains channels in this order, so a command is judged against
@@ -146,7 +151,7 @@ class BridgeService(Service):
         elif p.at == "now":
             self.sim.knock_out()
         else:
-            self._pending_knockout = True  # at the next arming of the drop monitor (placement)
+            self._pending_knockout = True  # in the transport after the next arming of the drop monitor
 
     def _on_reset(self, request: SimReset) -> ControlReply:
         if self.core.moving:
@@ -233,9 +238,15 @@ class BridgeService(Service):
 
     def _sim_extras(self) -> None:
         sim = self.sim
-        if self._pending_knockout and self.core.monitor.armed:
-            self._pending_knockout = False
-            sim.knock_out()
+        if self._pending_knockout and not self.core.monitor.armed:
+            self._knockout_from = None  # measured from the arming that starts a transport
+        elif self._pending_knockout:
+            position = sim.tcp_pose()[:3]
+            if self._knockout_from is None:
+                self._knockout_from = position
+            if np.linalg.norm(position - self._knockout_from) >= self.config.knock_out_transport_m:
+                self._pending_knockout, self._knockout_from = False, None
+                sim.knock_out()
         if sim.time + 1e-9 >= self._next_truth_t:
             self._publish_truth()
 
@@ -250,7 +261,7 @@ class BridgeService(Service):
                 "robot_time": round(c.robot.time, 4), "motion": c.executor.state.value,
                 "mode": c.authority.mode, "epoch": c.authority.epoch, "controller": c.authority.controller,
                 "drop_monitor_armed": c.monitor.armed,
-                "released_while_armed": c.released_while_armed, "obs_seq": self._obs_seq}
+                "released_while_armed": c.released_while_armed, "gripper_timeouts": c.gripper_timeouts, "obs_seq": self._obs_seq}
 
     def shutdown(self) -> None:
         if self.sim is not None:

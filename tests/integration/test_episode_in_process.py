@@ -42,8 +42,8 @@ def test_knock_out_during_placement_is_recovered_by_the_corrector(session):
     assert modes[modes.index(Mode.CORRECTOR) + 1] is Mode.SKILL  # the skill resumed
     assert report.timeline[modes.index(Mode.CORRECTOR) + 1].note == "resume"
     assert report.final_success, report
-    # A regrasp of a CPU that fell onto the board holds it 6-13 deg tilted; now and then it slips in
-    # the placement moves and the corrector takes it again, within the supervisor's retry limit.
+    # The knock-out comes 10 cm into the transport: the CPU falls onto the open board (flat, or on an
+    # edge). A second corrector call stays within the supervisor's retry limit.
     assert 1 <= report.corrector_attempts <= cell.section("supervisor", SupervisorConfig).max_corrector_attempts
 
 

@@ -1,6 +1,7 @@
 """grasp_pose(): the reference pick pose while the component sits in its seat; a tool-down grasp at
 its centre (closing across a grippable side, the yaw option nearest the pre-grasp) once it lies free."""
 
+import mujoco
 import numpy as np
 import pytest
 
@@ -8,7 +9,7 @@ from geometry import pose as P
 from services.robot_bridge.sim import frames
 from services.robot_bridge.sim import placements as PL
 from services.robot_bridge.sim.scene import fingertip_below_tcp
-from services.robot_bridge.sim.tasks.grasp import TIP_CLEARANCE, free_grasp_pose
+from services.robot_bridge.sim.tasks.grasp import TIP_CLEARANCE, free_grasp_candidates, free_grasp_pose
 
 MM = 1e-3
 
@@ -66,3 +67,48 @@ def test_dropped_cpu_grasp_pose_is_at_its_centre(cell):
     assert np.linalg.norm(pose[:2] - comp[:2]) < 1e-9
     assert P.rotvec_to_matrix(pose[3:6])[2, 2] == pytest.approx(-1.0)
     assert pose[2] - fingertip_below_tcp(0.04) > comp[2] - 0.003  # closed tips above the plate's bottom
+
+
+def test_tilted_plate_is_grasped_with_the_tool_along_its_up_axis_first():
+    # Leaning 15 deg about its x axis (on the socket's wall, say): pads flush on its faces, the closed
+    # fingertips as deep along its up axis as a level grasp's; the tool-down options follow.
+    tilt = P.matrix_to_rotvec(frames.yaw_matrix(np.deg2rad(30.0)) @ P.rotvec_to_matrix([np.deg2rad(15.0), 0.0, 0.0]))
+    plate = np.concatenate([[0.3, -0.4, 0.02], tilt])
+    reference = frames.tool_down(frames.fixture_pose(0.0, 0.0, 0.0, 0.0), [0.3, -0.4, 0.07])
+    candidates = free_grasp_candidates(plate, (0.02, 0.02, 0.003), reference)
+    assert len(candidates) == 8  # 4 yaws aligned, then 4 tool-down
+    box = P.rotvec_to_matrix(plate[3:6])
+    for pose, width in candidates[:4]:
+        tool = P.rotvec_to_matrix(pose[3:6])
+        assert np.allclose(tool[:, 2], -box[:, 2], atol=1e-9)  # approach along -up
+        assert abs(abs(tool[:, 1] @ box[:, 0]) + abs(tool[:, 1] @ box[:, 1]) - 1.0) < 1e-9  # closing along a side
+        tips = pose[:3] + tool[:, 2] * fingertip_below_tcp(width)
+        assert (tips - plate[:3]) @ box[:, 2] == pytest.approx(-0.003 + TIP_CLEARANCE)
+    for pose, _ in candidates[4:]:
+        assert P.rotvec_to_matrix(pose[3:6])[2, 2] == pytest.approx(-1.0)
+    assert _yaw(candidates[0][0]) == pytest.approx(_yaw(candidates[4][0]), abs=1.0)  # same yaw option first
+
+
+@pytest.mark.parametrize("tilt_deg", [0.5, 40.0])
+def test_nearly_level_or_steep_plates_get_tool_down_grasps_only(tilt_deg):
+    plate = np.array([0.3, -0.4, 0.02, np.deg2rad(tilt_deg), 0.0, 0.0])
+    reference = frames.tool_down(frames.fixture_pose(0.0, 0.0, 0.0, 0.0), [0.3, -0.4, 0.07])
+    candidates = free_grasp_candidates(plate, (0.02, 0.02, 0.003), reference)
+    assert all(P.rotvec_to_matrix(p[3:6])[2, 2] == pytest.approx(-1.0) for p, _ in candidates)
+
+
+def test_cpu_leaning_in_its_cavity_is_out_of_its_seat(cell):
+    # A CPU fallen back onto the socket, leaning on a wall: not seated, so its grasp is a free grasp
+    # at where it lies, not the reference pick pose of the seated CPU.
+    from services.robot_bridge.sim.tasks.base import set_free_body
+    from services.robot_bridge.sim.tasks.cpu import CPU_HALF
+
+    placement = PL.paper8()[2]
+    cell.reset("cpu", placement)
+    task, model, data = cell.task, cell.model, cell.data
+    seated = task.grasp_pose(data)
+    lean = P.compose(task._frame, np.array([0.0, 0.0, CPU_HALF[2] + 0.002, np.deg2rad(12.0), 0.0, 0.0]))
+    set_free_body(model, data, task._free, lean)
+    mujoco.mj_forward(model, data)
+    assert task.out_of_seat(data)
+    assert not np.allclose(cell.grasp_pose(), seated)

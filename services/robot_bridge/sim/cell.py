@@ -55,6 +55,8 @@ _FINGER_OUTSIDE = 0.010
 _FINGER_HALF_WIDTH = 0.011
 _FINGER_CLEARANCE = 0.0005  # an obstacle this far below the closed fingertips still counts as clear
 _FINGER_RAY_START = 0.06  # rays start this far above the grasp TCP (the descent's via point)
+# Rays this far apart at most: below the smallest obstacle (the CPU lever's hook, 8 x 10 mm in plan).
+_FINGER_RAY_SPACING = 0.003
 _RAY_MAX_HITS = 16
 _PAD_OVERHANG = 0.002  # a pad may overhang the part's end by this much (m)
 _GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried in order
@@ -62,6 +64,8 @@ _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke
 INDUCED_FAILURE_FORCE_SCALE = 2.5  # of knock_out_force: the poker's force limit for an induced grasp failure
 FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp failure pushes it out
 MAX_FAILURE_PUSHES = 3  # pushes of one induced failure, each FAILURE_LIFT higher, while the part stays held
+_QPOS_SIZE = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4,
+              int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
@@ -110,6 +114,12 @@ class SimCell:
         self._failure_pushes = 0  # pushes made for the pending induced failure
         self._failure_close_z = 0.0  # component height at that close
         self._failure_from_seat = True  # closed on it in its seat
+        robot_root = self.model.body_rootid[self.model.site_bodyid[self._tcp]]
+        self._scene_qpos = np.concatenate([  # qpos of everything but the robot (parts, lever, bracket)
+            np.arange(self.model.jnt_qposadr[j], self.model.jnt_qposadr[j] + _QPOS_SIZE[int(self.model.jnt_type[j])])
+            for j in range(self.model.njnt) if self.model.body_rootid[self.model.jnt_bodyid[j]] != robot_root]
+            or [np.zeros(0, dtype=int)])
+        self._free_grasp: tuple[bytes, np.ndarray] | None = None  # (scene qpos key, clear free grasp)
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -123,6 +133,7 @@ class SimCell:
         self._arm.set_state(self.data, self.home_q)
         self._arm.hold(self.home_q)
         self._pushes.clear()
+        self._free_grasp = None
         self._fail_next_grasp = False
         self._fail_every_grasp = False
         self._failure_pending = False
@@ -233,9 +244,13 @@ class SimCell:
         if self._placement is None:
             raise SimError("reset() first")
         pose = self._task.grasp_pose(self.data)
-        if not self._task.out_of_seat(self.data):
-            return pose
-        return self._clear_free_grasp(pose)
+        if not self._task.out_of_seat(self.data) or self._grasp_contacts().both:
+            return pose  # in its seat: the reference pick; in the fingers: where it is, nothing to check
+        # The clearance rays cost up to ~30 ms: reuse the answer while nothing but the robot moved.
+        key = np.round(self.data.qpos[self._scene_qpos], 5).tobytes()
+        if self._free_grasp is None or self._free_grasp[0] != key:
+            self._free_grasp = (key, self._clear_free_grasp(pose))
+        return self._free_grasp[1].copy()
 
     def _clear_free_grasp(self, best: np.ndarray) -> np.ndarray:
         """Among the free grasps of the (single-box) component, the first whose open fingers reach their
@@ -264,16 +279,20 @@ class SimCell:
         return best
 
     def _fingers_clear(self, pose: np.ndarray, width: float, component_body: int) -> bool:
-        """Rays down the open fingers' footprint, outside the part: nothing (but the robot and the part)
-        above the closed fingertips' height."""
+        """Rays straight down (the regrasp descends vertically) onto points of the open fingers' footprint
+        outside the part, in the plane of the closed fingertips (tilted with a tilted tool): nothing (but
+        the robot and the part) above any of those points."""
         rot = P.rotvec_to_matrix(pose[3:6])
-        tip_z = pose[2] - fingertip_below_tcp(width) + _FINGER_CLEARANCE
+        tips = pose[:3] + rot[:, 2] * fingertip_below_tcp(width)
         start_z = pose[2] + _FINGER_RAY_START
+        across_points = max(2, int(np.ceil((_FINGER_OPEN_HALF + _FINGER_OUTSIDE - width / 2) / _FINGER_RAY_SPACING)) + 1)
+        along_points = int(np.ceil(2 * _FINGER_HALF_WIDTH / _FINGER_RAY_SPACING)) + 1
         for side in (-1.0, 1.0):
-            for across in np.linspace(width / 2 + 0.002, _FINGER_OPEN_HALF + _FINGER_OUTSIDE, 4):
-                for along in (-_FINGER_HALF_WIDTH, 0.0, _FINGER_HALF_WIDTH):
-                    xy = pose[:3] + rot[:, 1] * side * across + rot[:, 0] * along
-                    if self._ray_obstacle_z(np.array([xy[0], xy[1], start_z]), component_body) > tip_z:
+            for across in np.linspace(width / 2 + 0.002, _FINGER_OPEN_HALF + _FINGER_OUTSIDE, across_points):
+                for along in np.linspace(-_FINGER_HALF_WIDTH, _FINGER_HALF_WIDTH, along_points):
+                    point = tips + rot[:, 1] * side * across + rot[:, 0] * along
+                    start = np.array([point[0], point[1], max(start_z, point[2] + _FINGER_RAY_START)])
+                    if self._ray_obstacle_z(start, component_body) > point[2] + _FINGER_CLEARANCE:
                         return False
         return True
 
