@@ -64,9 +64,9 @@ _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke
 INDUCED_FAILURE_FORCE_SCALE = 2.5  # of knock_out_force: the poker's force limit for an induced grasp failure
 FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp failure pushes it out
 MAX_FAILURE_PUSHES = 3  # pushes of one induced failure, each FAILURE_LIFT higher, while the part stays held
+_POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 _QPOS_SIZE = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4,
               int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
-_POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
 @dataclass
@@ -114,10 +114,10 @@ class SimCell:
         self._failure_pushes = 0  # pushes made for the pending induced failure
         self._failure_close_z = 0.0  # component height at that close
         self._failure_from_seat = True  # closed on it in its seat
-        robot_root = self.model.body_rootid[self.model.site_bodyid[self._tcp]]
+        self._robot_root = self.model.body_rootid[self.model.site_bodyid[self._tcp]]
         self._scene_qpos = np.concatenate([  # qpos of everything but the robot (parts, lever, bracket)
             np.arange(self.model.jnt_qposadr[j], self.model.jnt_qposadr[j] + _QPOS_SIZE[int(self.model.jnt_type[j])])
-            for j in range(self.model.njnt) if self.model.body_rootid[self.model.jnt_bodyid[j]] != robot_root]
+            for j in range(self.model.njnt) if self.model.body_rootid[self.model.jnt_bodyid[j]] != self._robot_root]
             or [np.zeros(0, dtype=int)])
         self._free_grasp: tuple[bytes, np.ndarray] | None = None  # (scene qpos key, clear free grasp)
 
@@ -300,7 +300,6 @@ class SimCell:
         """Height of the first colliding geom straight below ``start`` that is neither the robot nor the
         component (-inf if none)."""
         m, d = self.model, self.data
-        robot_root = m.body_rootid[m.site_bodyid[self._tcp]]
         down = np.array([0.0, 0.0, -1.0])
         point = start.copy()
         hit = np.zeros(1, dtype=np.int32)
@@ -311,7 +310,7 @@ class SimCell:
             g = int(hit[0])
             b = m.geom_bodyid[g]
             colliding = m.geom_contype[g] != 0 or m.geom_conaffinity[g] != 0
-            if colliding and b != component_body and m.body_rootid[b] != robot_root:
+            if colliding and b != component_body and m.body_rootid[b] != self._robot_root:
                 return float(point[2] - dist)
             point = point + down * (dist + 1e-4)
         return -np.inf
