@@ -66,12 +66,13 @@ def free_grasp_candidates(component: np.ndarray, half: tuple[float, float, float
         return level
     # Along the up axis, the closed fingertips sit where the tool-down rule puts them for a level part.
     tip = max(-half_arr[up] + TIP_CLEARANCE, half_arr[up] - MAX_TIP_DEPTH)
+    z = -up_axis
     aligned = []
-    for (_, _, i), (pose, width) in zip(options, level):
-        level_y = P.rotvec_to_matrix(pose[3:6])[:, 1]
-        y = rot[:, i] * np.sign(rot[:, i] @ level_y)  # the closing axis, the level option's way round
-        z = -up_axis
-        tool = np.column_stack([np.cross(y, z), y, z])
+    for _, yaw, i in options:
+        # The closing axis, the same way round as the level option's tool y, (sin yaw, -cos yaw, 0).
+        y = rot[:, i] * np.sign(rot[0, i] * np.sin(yaw) - rot[1, i] * np.cos(yaw))
+        width = 2 * half_arr[i]
         position = component[:3] + up_axis * (tip + fingertip_below_tcp(width))
-        aligned.append((np.concatenate([position, P.matrix_to_rotvec(tool)]), width))
+        tool = np.column_stack([np.cross(y, z), y, z])
+        aligned.append((np.concatenate([position, P.matrix_to_rotvec(tool)]), float(width)))
     return aligned + level
