@@ -79,10 +79,12 @@ def _cmd_train(args) -> int:
     import sys
     from pathlib import Path
 
-    from vla.compact.model import ModelConfig
+    from vla.compact.model import CropConfig, ModelConfig
     from vla.compact.train import TrainConfig, train
 
-    model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size)
+    crops = (CropConfig(camera="wrist", center_x=args.wrist_crop[0], center_y=args.wrist_crop[1], size=args.wrist_crop[2]),) \
+        if args.wrist_crop else ()
+    model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size, crops=crops)
     config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
     result = train(args.role, [Path(d) for d in args.data], Path(args.out), float(args.hz), model, config,
                    command=shlex.join(["selfvla", *sys.argv[1:]]))
@@ -230,6 +232,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--lr", type=float, default=1e-3)
     tr.add_argument("--chunk-steps", type=int, default=4)
     tr.add_argument("--image-size", type=int, default=64)
+    tr.add_argument("--wrist-crop", type=float, nargs=3, metavar=("CX", "CY", "SIZE"),
+                    help="a third view: the full-resolution wrist-image window of side SIZE around (CX, CY), all "
+                         "fractions of the image (e.g. 0.5 0.63 0.375: where the component lies at the pre-grasp pose)")
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--seed", type=int, default=0)
     tr.set_defaults(fn=_cmd_train)

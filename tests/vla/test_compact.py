@@ -13,8 +13,9 @@ from schemas.examples import robot_state
 from schemas.messages import STOP_TOKEN, CameraImage, Observation
 from vla.backends.torch_policy import TorchBackend
 from vla.compact.checkpoint import Checkpoint, CompactPolicy
-from vla.compact.features import STATE_DIM, state_features, token_batch, tokens
-from vla.compact.model import CompactVLA, ModelConfig, parameter_count
+from vla.compact.features import STATE_DIM, crop_window, state_features, token_batch, tokens, view_images
+from vla.compact.model import CompactVLA, CropConfig, ModelConfig, parameter_count
+from vla.data.episode import encode_jpeg
 from vla.compact.train import TrainConfig, chunk_targets, train
 from vla.data.cli import build, record
 from vla.data.episode import PHASES, list_episodes, read_episode
@@ -49,6 +50,31 @@ def test_model_shapes_size_and_speed_budget():
     images = torch.rand(3, len(config.cameras), 3, config.image_size, config.image_size)
     actions, stop = model(images, torch.zeros(3, STATE_DIM), torch.ones(3, 4, dtype=torch.long))
     assert actions.shape == (3, config.chunk_steps, config.action_dim) and stop.shape == (3, config.chunk_steps)
+
+
+def test_a_crop_is_the_full_resolution_window_moved_inside_the_image():
+    rgb = np.zeros((200, 300, 3), np.uint8)
+    rgb[..., 0] = np.arange(300)[None, :] % 256
+    rgb[..., 1] = np.arange(200)[:, None]
+    window = crop_window(rgb, 0.5, 0.5, 0.25)  # side 0.25 x 200 = 50 px around (150, 100)
+    assert window.shape == (50, 50, 3) and window[0, 0, 0] == 125 and window[0, 0, 1] == 75
+    corner = crop_window(rgb, 0.99, 0.0, 0.5)  # would stick out at the top right: moved inside
+    assert corner.shape == (100, 100, 3) and corner[0, -1, 0] == 299 % 256 and corner[0, 0, 1] == 0
+
+
+def test_views_are_the_whole_images_then_the_crops_each_decoded_once():
+    rng = np.random.default_rng(0)
+    wrist = (rng.random((128, 128, 3)) * 255).astype(np.uint8)
+    side = np.full((128, 128, 3), 90, np.uint8)
+    jpegs = {"wrist": encode_jpeg(wrist, 95), "side": encode_jpeg(side, 95)}
+    crop = CropConfig(camera="wrist", center_x=0.5, center_y=0.5, size=0.25)  # 32 px: native at 32
+    views = view_images(jpegs, ("wrist", "side"), (crop,), 32)
+    assert views.shape == (3, 32, 32, 3) and views.dtype == np.uint8
+    decoded = view_images(jpegs, ("wrist",), (), 128)[0]
+    np.testing.assert_array_equal(views[2], decoded[48:80, 48:80])  # the crop is full resolution
+    assert abs(float(views[1].mean()) - 90) < 2
+    with pytest.raises(ValueError, match="lacks camera"):
+        view_images({"side": jpegs["side"]}, ("side",), (crop,), 32)
 
 
 def test_chunk_targets_pad_without_motion_and_keep_the_stop_token():
@@ -125,6 +151,22 @@ def test_torch_backend_refuses_a_checkpoint_of_another_role_or_rate(trained):
         TorchBackend(out, "planner", 30.0)
     with pytest.raises(ConfigError, match="does not exist"):
         CompactPolicy.load(out.parent / "missing.pt")
+
+
+def test_a_model_with_a_wrist_crop_trains_and_runs_on_the_bridge_images(trained):
+    tmp = trained[0]
+    crop = CropConfig(camera="wrist", center_x=0.5, center_y=0.63, size=0.5)
+    out = tmp / "planner_crop.pt"
+    train("planner", [tmp / "ds" / "planner_10hz"], out, 10.0, ModelConfig(image_size=32, crops=(crop,)),
+          TrainConfig(steps=10, batch_size=8, log_every=5, threads=1), progress=False)
+    backend = TorchBackend(out, "planner", 10.0)
+    assert backend.policy.config.crops == (crop,) and len(backend.policy.model.encoders) == 3
+    backend.reset("ram", "remove the RAM module from the slot")
+    ((_, path), *_) = list_episodes(tmp / "ds" / "planner_10hz")
+    ep = read_episode(path)
+    assert backend.images(_observation(ep, 0)).shape == (3, 32, 32, 3)
+    chunk = backend.infer(_observation(ep, 0))
+    assert chunk.shape[1] == 7 and np.all(np.isfinite(chunk))
 
 
 def test_the_stop_logit_becomes_the_stop_token_in_the_gripper_dimension(trained):

@@ -10,7 +10,7 @@ import numpy as np
 from schemas.errors import ConfigError
 from schemas.messages import GroundTruth, Observation
 from vla.compact.checkpoint import CompactPolicy
-from vla.compact.features import decode_image
+from vla.compact.features import view_images
 
 
 class TorchBackend:
@@ -37,11 +37,8 @@ class TorchBackend:
         raise AssertionError("a learned policy never receives ground truth")
 
     def images(self, obs: Observation) -> np.ndarray:
-        by_camera = {img.camera: img for img in obs.images}
-        missing = [c for c in self.cameras if c not in by_camera]
-        if missing:
-            raise ValueError(f"observation lacks camera(s) {missing}; the policy needs {list(self.cameras)}")
-        return np.stack([decode_image(by_camera[c].jpeg, self.size) for c in self.cameras])
+        c = self.policy.config
+        return view_images({img.camera: img.jpeg for img in obs.images}, c.cameras, c.crops, self.size)
 
     def infer(self, obs: Observation) -> np.ndarray:
         return self.policy.act(self.images(obs), np.asarray(obs.state.tcp_pose), obs.state.gripper_width)

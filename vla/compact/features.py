@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 import zlib
+from collections.abc import Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -22,11 +23,39 @@ def resize_image(rgb: np.ndarray, size: int) -> np.ndarray:
     return cv2.resize(rgb, (size, size), interpolation=cv2.INTER_AREA)
 
 
-def decode_image(jpeg: bytes, size: int) -> np.ndarray:
+def decode_rgb(jpeg: bytes) -> np.ndarray:
     bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
     if bgr is None:
         raise ValueError("camera image is not a decodable JPEG")
-    return resize_image(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def decode_image(jpeg: bytes, size: int) -> np.ndarray:
+    return resize_image(decode_rgb(jpeg), size)
+
+
+def crop_window(rgb: np.ndarray, center_x: float, center_y: float, size: float) -> np.ndarray:
+    """The square window of side ``size`` x the image's shorter side around (center_x, center_y)
+    (fractions of width and height), moved inside the image where it would stick out."""
+    h, w = rgb.shape[:2]
+    side = max(1, min(h, w, int(round(size * min(h, w)))))
+    top = int(np.clip(round(center_y * h - side / 2), 0, h - side))
+    left = int(np.clip(round(center_x * w - side / 2), 0, w - side))
+    return rgb[top: top + side, left: left + side]
+
+
+def view_images(jpeg_by_camera: Mapping[str, bytes], cameras: Sequence[str], crops: Sequence, size: int) -> np.ndarray:
+    """The model's input views (views, size, size, 3) uint8: each camera's whole image, then each crop
+    (``CropConfig``: camera, center_x, center_y, size) cut from its camera's full-resolution image.
+    Each JPEG is decoded once."""
+    needed = {*cameras, *(c.camera for c in crops)}
+    missing = sorted(needed - set(jpeg_by_camera))
+    if missing:
+        raise ValueError(f"observation lacks camera(s) {missing}; the policy needs {sorted(needed)}")
+    full = {name: decode_rgb(jpeg_by_camera[name]) for name in needed}
+    views = [resize_image(full[name], size) for name in cameras]
+    views += [resize_image(crop_window(full[c.camera], c.center_x, c.center_y, c.size), size) for c in crops]
+    return np.stack(views)
 
 
 def state_features(tcp_pose: np.ndarray, gripper_width: np.ndarray) -> np.ndarray:

@@ -1,7 +1,7 @@
 """The compact vision-language-action model (DESIGN.md section 9's recipe).
 
-Per camera a 4-layer CNN over RGB + two coordinate channels; its features are spatial-softmax
-keypoints (where things are) beside global average- and max-pooled maps (what is there, and its
+Per view (each camera, and optional full-resolution crops of one) a 4-layer CNN over RGB + two
+coordinate channels; its features are spatial-softmax keypoints (where things are) beside global average- and max-pooled maps (what is there, and its
 orientation: keypoints alone lose the target's yaw). The instruction is a bag of hashed words. With
 the proprioception they feed an MLP that outputs an action chunk (steps x [dx dy dz drx dry drz
 gripper], normalised) and one stop logit per step: the stop token lives in the gripper dimension of
@@ -18,9 +18,22 @@ from services.common.config import Frozen
 from .features import STATE_DIM
 
 
+class CropConfig(Frozen):
+    """A full-resolution window of one camera's image, seen as one more view: the centre and side of the
+    square window as fractions of the image (so it does not depend on the camera's resolution)."""
+
+    camera: str = "wrist"
+    center_x: float = 0.5
+    center_y: float = 0.63
+    size: float = 0.375
+
+
 class ModelConfig(Frozen):
     image_size: int = 64
     cameras: tuple[str, ...] = ("wrist", "side")
+    # Extra views cut from the cameras' full-resolution images, each resized to image_size too: the
+    # component near the pre-grasp pose, where a whole-image view at 96x96 spends ~1.5 px on 2 mm.
+    crops: tuple[CropConfig, ...] = ()
     channels: tuple[int, int, int, int] = (16, 32, 32, 32)
     text_buckets: int = 256
     text_dim: int = 32
@@ -66,7 +79,8 @@ class CompactVLA(nn.Module):
     def __init__(self, config: ModelConfig):
         super().__init__()
         self.config = config
-        self.encoders = nn.ModuleList(CameraEncoder(config.image_size, config.channels) for _ in config.cameras)
+        views = len(config.cameras) + len(config.crops)
+        self.encoders = nn.ModuleList(CameraEncoder(config.image_size, config.channels) for _ in range(views))
         self.text = nn.EmbeddingBag(config.text_buckets, config.text_dim, mode="mean", padding_idx=0)
         width = sum(e.features for e in self.encoders) + config.text_dim + STATE_DIM
         self.trunk = nn.Sequential(
@@ -77,7 +91,7 @@ class CompactVLA(nn.Module):
         self.stop = nn.Linear(config.hidden, config.chunk_steps)
 
     def forward(self, images: torch.Tensor, state: torch.Tensor, text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """images (B, cameras, 3, H, W) float [0, 1]; state (B, STATE_DIM) normalised; text (B, L) ids.
+        """images (B, views, 3, H, W) float [0, 1] (the cameras, then the crops); state (B, STATE_DIM) normalised; text (B, L) ids.
         Returns normalised actions (B, steps, action_dim) and stop logits (B, steps)."""
         feats = [enc(images[:, i]) for i, enc in enumerate(self.encoders)]
         h = self.trunk(torch.cat(feats + [self.text(text), state], dim=1))

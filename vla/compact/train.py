@@ -21,7 +21,7 @@ from vla.data.episode import CAMERAS, list_episodes, read_episode
 from vla.data.errors import DataError
 
 from .checkpoint import Checkpoint, Normalization
-from .features import decode_image, state_features, token_batch
+from .features import state_features, token_batch, view_images
 from .model import CompactVLA, ModelConfig, parameter_count
 
 ROLES = ("planner", "corrector", "e2e")
@@ -43,7 +43,7 @@ class TrainConfig(Frozen):
 
 @dataclass
 class Samples:
-    """Every frame of a dataset as arrays: images (N, cameras, S, S, 3) uint8, state (N, STATE_DIM),
+    """Every frame of a dataset as arrays: images (N, views, S, S, 3) uint8, state (N, STATE_DIM),
     chunk actions (N, steps, 7) and stop labels (N, steps), token ids (N, L), episode of each frame."""
 
     images: np.ndarray
@@ -74,8 +74,8 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
     found = [(d, p) for d in map(Path, data_dirs) for _, p in list_episodes(d)]
     if not found:
         raise DataError(f"no dataset episodes in {[str(d) for d in data_dirs]}")
-    if not set(model.cameras) <= set(CAMERAS):
-        raise DataError(f"cameras {model.cameras} not in the recordings' {CAMERAS}")
+    if not {*model.cameras, *(c.camera for c in model.crops)} <= set(CAMERAS):
+        raise DataError(f"cameras {model.cameras} (crops {[c.camera for c in model.crops]}) not in the recordings' {CAMERAS}")
     parts: dict[str, list] = {k: [] for k in ("images", "state", "actions", "stop", "instruction", "episode")}
     fps, tasks = set(), set()
     for index, (_, path) in enumerate(tqdm(found, desc="load", unit="ep", disable=not progress)):
@@ -83,7 +83,8 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
         f = ep.frames
         fps.add(float(ep.meta["fps"]))
         tasks.add(ep.meta.get("task", "?"))
-        imgs = np.stack([np.stack([decode_image(j, model.image_size) for j in ep.images[cam]]) for cam in model.cameras], axis=1)
+        imgs = np.stack([view_images({cam: ep.images[cam][i] for cam in ep.images}, model.cameras, model.crops,
+                                     model.image_size) for i in range(len(ep))])
         chunks, stop = chunk_targets(f["action"], model.chunk_steps)
         parts["images"].append(imgs)
         parts["state"].append(state_features(f["tcp"], f["gripper_width"]))
