@@ -1,8 +1,9 @@
 """The compact vision-language-action model (DESIGN.md section 9's recipe).
 
 Per view (each camera, and optional full-resolution crops of one) a 4-layer CNN over RGB + two
-coordinate channels; its features are spatial-softmax keypoints (where things are) beside global average- and max-pooled maps (what is there, and its
-orientation: keypoints alone lose the target's yaw). The instruction is a bag of hashed words. With
+coordinate channels; its features are spatial-softmax keypoints (where things are) beside global
+average- and max-pooled maps (what is there, and its orientation: keypoints alone lose the target's
+yaw). The instruction is a bag of hashed words. With
 the proprioception they feed an MLP that outputs an action chunk (steps x [dx dy dz drx dry drz
 gripper], normalised) and one stop logit per step: the stop token lives in the gripper dimension of
 the decoded action (gripper = 255 where the stop probability passes one half), as in the paper.
