@@ -112,7 +112,9 @@ def _cmd_record(args) -> int:
     from vla.data.cli import record
     from vla.data.recorder import RecordConfig
 
-    config = RecordConfig(noise_m=args.noise_mm / 1000.0, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
+    fine_angular_speed = None if args.fine_deg_per_s is None else math.radians(args.fine_deg_per_s)
+    config = RecordConfig(noise_m=args.noise_mm / 1000.0, noise_rad=math.radians(args.noise_deg),
+                          fine_angular_speed=fine_angular_speed, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
                           kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability,
                           takeover_checkpoint=args.takeover, takeover_after_s=tuple(args.takeover_after_s))
     print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config)))
@@ -144,6 +146,10 @@ def _add_data_commands(sub) -> None:
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--noise-mm", type=float, default=0.0,
                      help="operator's DART-style execution noise, per-step std (mm), fading near the target")
+    rec.add_argument("--noise-deg", type=float, default=0.0,
+                     help="operator's yaw noise, per-step std (deg), fading near the target like --noise-mm")
+    rec.add_argument("--fine-deg-per-s", type=float, default=None,
+                     help="operator's angular speed in the last 2 cm (deg/s; default: its full angular speed)")
     rec.add_argument("--kick-mm", type=float, default=0.0,
                      help="operator's occasional sideways kick near the target (mm), corrected afterwards")
     rec.add_argument("--kick-deg", type=float, default=0.0, help="yaw part of a kick (deg)")

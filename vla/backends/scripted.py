@@ -28,6 +28,9 @@ class ScriptedConfig(Frozen):
     angular_speed: float = 0.8
     # Slower speed for the last centimetres (m/s) and the distance where it starts (m).
     fine_speed: float = 0.03
+    # Angular speed over the same last centimetres (rad/s; None: angular_speed). A slow final turn
+    # spreads a yaw correction over several frames of a demonstration instead of one step.
+    fine_angular_speed: float | None = None
     # Deceleration toward each goal (m/s^2): the hand slows down instead of stopping dead.
     decel: float = 0.25
     fine_distance: float = 0.02
@@ -48,6 +51,9 @@ class ScriptedConfig(Frozen):
     # DART-style execution noise: per-step Gaussian position noise (m, std), fading linearly within
     # noise_fade_distance (m) of the target, so demonstrations visit (and correct) off-course states.
     noise_m: float = 0.0
+    # ...and per-step yaw noise (rad, std) about the base z axis, fading the same way: without it the
+    # demonstrations hold a yaw error only right after a kick.
+    noise_rad: float = 0.0
     noise_fade_distance: float = 0.02
     # Kicks near the goal: within kick_distance (m) of the target, with kick_probability per inference
     # (at most max_kicks per approach), the first step of a chunk is pushed kick_m (m) sideways and turned
@@ -128,14 +134,18 @@ class ScriptedPlanner:
         aim = target if self._via_reached else via
         if self._via_reached and pos_err < c.stop_tolerance_m and rot_err < c.stop_tolerance_rad:
             return np.array([[0, 0, 0, 0, 0, 0, STOP_TOKEN]], dtype=float)
-        speed = c.fine_speed if self._via_reached and pos_err < c.fine_distance else c.speed
-        chunk = chunk_toward(tcp, aim, c.chunk_steps, speed * c.step_dt, c.angular_speed * c.step_dt,
+        fine = self._via_reached and pos_err < c.fine_distance
+        speed = c.fine_speed if fine else c.speed
+        angular_speed = c.fine_angular_speed if fine and c.fine_angular_speed is not None else c.angular_speed
+        chunk = chunk_toward(tcp, aim, c.chunk_steps, speed * c.step_dt, angular_speed * c.step_dt,
                              obs.state.gripper_command, self._wander(tcp, aim, obs.t), c.decel * c.step_dt**2)
+        fade = min(1.0, pos_err / c.noise_fade_distance)
         if c.noise_m > 0.0:
-            fade = min(1.0, pos_err / c.noise_fade_distance)
             chunk[:, :3] += self._rng.normal(0.0, c.noise_m * fade, (len(chunk), 3))
             norm = np.linalg.norm(chunk[:, :3], axis=1, keepdims=True)
             chunk[:, :3] *= np.minimum(1.0, speed * c.step_dt / np.maximum(norm, 1e-12))  # the hand's speed cap
+        if c.noise_rad > 0.0:
+            chunk[:, 5] += self._rng.normal(0.0, c.noise_rad * fade, len(chunk))
         if self._via_reached and pos_err < c.kick_distance and self._kicks < c.max_kicks \
                 and c.kick_probability > 0.0 and self._rng.random() < c.kick_probability:
             self._kicks += 1

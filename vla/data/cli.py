@@ -40,6 +40,10 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
     run = {"task": task, "placements": placements, "failure_share": failure_share, "seed": seed,
            "fps": config.fps, "image_size": [config.image_height, config.image_width],
            "noise_m": config.noise_m, "stop_after": config.stop_after}
+    # settings that change the demonstrations: a resume with other values is refused (absent when off,
+    # so recordings made before they existed still resume)
+    demonstration = ("noise_rad", "fine_angular_speed", "kick_m", "kick_rad", "kick_probability")
+    run.update({k: getattr(config, k) for k in demonstration if getattr(config, k)})
     if config.takeover_checkpoint is not None:
         run["takeover"] = {"checkpoint": config.takeover_checkpoint, "after_s": list(config.takeover_after_s)}
     run_file = out / _RUN_FILE

@@ -57,6 +57,11 @@ class RecordConfig(Frozen):
     wander_m: tuple[float, float] = (0.004, 0.015)
     # Operator's DART-style execution noise (m, per-step std; ScriptedConfig.noise_m).
     noise_m: float = 0.0
+    # ...and its yaw noise (rad, per-step std; ScriptedConfig.noise_rad).
+    noise_rad: float = 0.0
+    # Operator's angular speed in the last 2 cm (rad/s, ScriptedConfig.fine_angular_speed; None: its
+    # angular speed), scaled per episode like its speed.
+    fine_angular_speed: float | None = None
     # Operator's kicks near the goal (ScriptedConfig.kick_m, kick_rad, kick_probability).
     kick_m: float = 0.0
     kick_rad: float = 0.0
@@ -174,8 +179,11 @@ class _Run:
         rng = np.random.default_rng(spec.seed)
         scale = rng.uniform(*self.config.speed_scale)
         base = ScriptedConfig()
+        fine_turn = self.config.fine_angular_speed
         op = ScriptedConfig(speed=base.speed * scale, angular_speed=base.angular_speed * scale,
-                            wander_m=rng.uniform(*self.config.wander_m), noise_m=self.config.noise_m, seed=spec.seed,
+                            wander_m=rng.uniform(*self.config.wander_m), noise_m=self.config.noise_m,
+                            noise_rad=self.config.noise_rad, seed=spec.seed,
+                            fine_angular_speed=None if fine_turn is None else fine_turn * scale,
                             kick_m=self.config.kick_m, kick_rad=self.config.kick_rad,
                             kick_probability=self.config.kick_probability,
                             step_dt=1.0 / rec.runtime.rate_hz, chunk_steps=rec.runtime.execute_steps)
