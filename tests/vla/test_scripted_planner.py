@@ -49,3 +49,40 @@ def test_near_the_goal_the_planner_goes_straight_to_it_not_up_to_the_via_point()
     chunk = planner.infer(obs)
     assert chunk[:, 0].sum() > 0.003  # toward the target...
     assert abs(chunk[:, 2].sum()) < 1e-9  # ...without climbing to the via point 6 cm above it
+
+
+def _near_goal(yaw_error_rad: float, distance_m: float):
+    """An observation 'distance_m' beside the target (within the fine distance), its yaw off by 'yaw_error_rad'."""
+    from geometry import pose as P
+
+    obs = examples.observation(seq=3)
+    target = P.apply_delta(np.asarray(obs.state.tcp_pose), np.array([distance_m, 0.0, 0.0, 0.0, 0.0, yaw_error_rad]))
+    return obs, list(target)
+
+
+def test_a_slow_final_turn_spreads_a_yaw_correction_over_several_steps():
+    obs, target = _near_goal(0.1, 0.005)
+    chunks = {}
+    for fine in (None, 0.1):
+        planner = ScriptedPlanner(ScriptedConfig(wander_m=0.0, fine_angular_speed=fine))
+        planner.reset("cpu", "")
+        planner.observe_truth(_truth(0.1, target))
+        chunks[fine] = planner.infer(obs)
+    assert abs(chunks[None][0, 5]) > 0.05  # the full angular speed turns most of the 0.1 rad at once
+    turned = np.abs(chunks[0.1][:, 5])
+    assert np.allclose(turned, 0.1 * 0.1, rtol=1e-6)  # 0.01 rad a step: ten steps for the correction
+
+
+def test_yaw_noise_is_seeded_and_fades_at_the_goal():
+    def yaw_steps(distance: float, seed: int) -> np.ndarray:
+        obs, target = _near_goal(0.0, distance)
+        planner = ScriptedPlanner(ScriptedConfig(wander_m=0.0, noise_rad=0.01, seed=seed))
+        planner.reset("cpu", "")
+        planner.observe_truth(_truth(0.1, target))
+        return planner.infer(obs)[:, 5]
+
+    far = yaw_steps(0.05, 1)
+    assert np.std(far) > 0.002 and np.allclose(far, yaw_steps(0.05, 1))
+    assert not np.allclose(far, yaw_steps(0.05, 2))
+    near = yaw_steps(0.001, 1)  # 1 mm from the goal (outside the stop tolerance): 5 % of the noise
+    assert len(near) == 4 and 0.0 < np.abs(near).max() < 0.0025
