@@ -20,11 +20,18 @@ $B/selfvla record --task ram --episodes 200 --placements random --noise-mm 2 $KI
 YAW_KICKS="--kick-mm 4 --kick-deg 6 --kick-probability 0.4"
 $B/selfvla record --task cpu --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/cpu_yawkick"
 $B/selfvla record --task ram --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/ram_yawkick"
+# ...and yaw noise with a slow final turn (6 deg/s in the last 2 cm), so a yaw error near the goal is
+# seen over several frames while it is corrected (3 mm / 8 deg kicks)
+FINE_YAW="--noise-mm 2 --noise-deg 0.5 --fine-deg-per-s 6 --kick-mm 3 --kick-deg 8 --kick-probability 0.5"
+$B/selfvla record --task ram --episodes 250 --placements random $FINE_YAW --stop-after approach --seed 51 --out "$W/raw/ram_fineyaw"
+$B/selfvla record --task cpu --episodes 150 --placements random $FINE_YAW --stop-after approach --seed 52 --out "$W/raw/cpu_fineyaw"
+$B/selfvla record --task ram --episodes 110 --placements random $FINE_YAW --stop-after approach --seed 53 --out "$W/raw/ram_fineyaw2"
 # full demonstrations, half with an induced grasp failure and its correction
 $B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full"
 $B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full"
 
-$B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full --kinds planner --hz 10 --out "$W/built"
+$B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full \
+    "$W"/raw/{ram,cpu}_fineyaw "$W"/raw/ram_fineyaw2 --kinds planner --hz 10 --out "$W/built"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
 
 $B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 4000 --threads 2 --seed 0 --image-size 96 --out vla/checkpoints/planner_10hz.pt

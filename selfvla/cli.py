@@ -57,7 +57,7 @@ def _cmd_bench(args) -> int:
         from vla.compact.probe import approach_probe
 
         result = approach_probe(args.checkpoint, args.task, args.trials, args.seed, args.split,
-                                stop_probability=args.stop_probability)
+                                stop_probability=args.stop_probability, execute_steps=args.execute_steps)
     elif args.what == "loop":
         from selfvla.bench_loop import bench_loop
 
@@ -252,6 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seed", type=int, default=0, help="`bench policy`: draws the placements")
     bench.add_argument("--split", choices=["paper8", "train", "test"], default="test", help="`bench policy`: placements")
     bench.add_argument("--stop-probability", type=float, default=0.5, help="`bench policy`: stop-token threshold")
+    bench.add_argument("--execute-steps", type=int, default=None,
+                       help="`bench policy`: steps of each chunk run before the next inference (default: the whole chunk)")
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop`")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(fn=_cmd_bench)

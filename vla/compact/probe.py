@@ -31,9 +31,10 @@ def _percentiles(x) -> dict:
 
 
 def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: str = "test", max_time_s: float = 25.0,
-                   progress: bool = True, stop_probability: float = 0.5) -> dict:
+                   progress: bool = True, stop_probability: float = 0.5, execute_steps: int | None = None) -> dict:
     backend = TorchBackend(resolve_checkpoint(checkpoint), "planner", None, stop_probability=stop_probability)
-    runner = ChunkRunner(backend, RuntimeConfig(rate_hz=backend.policy.checkpoint.hz, execute_steps=backend.chunk_steps))
+    runner = ChunkRunner(backend, RuntimeConfig(rate_hz=backend.policy.checkpoint.hz,
+                                                execute_steps=execute_steps or backend.chunk_steps))
     cams = BridgeConfig().cameras
     rec = EpisodeRecorder(RecordConfig(fps=backend.policy.checkpoint.hz))
     cell, core = rec.cell, rec.core
@@ -75,7 +76,8 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: st
     finally:
         rec.close()
     stops = [r for r in rows if r["stopped"]]
-    return {"checkpoint": checkpoint, "task": task, "split": split, "stop_probability": stop_probability, "trials": trials, "stopped": len(stops),
+    return {"checkpoint": checkpoint, "task": task, "split": split, "stop_probability": stop_probability,
+            "execute_steps": runner.config.execute_steps, "trials": trials, "stopped": len(stops),
             "in_region": sum(r["in_region"] for r in rows),
             "tolerance": {"mm": cell.task.tolerance.position_mm, "deg": cell.task.tolerance.yaw_deg},
             "error_mm": _percentiles([r["error_mm"] for r in stops]),
