@@ -34,11 +34,13 @@ $B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W
     "$W"/raw/{ram,cpu}_fineyaw "$W"/raw/ram_fineyaw2 --kinds planner --hz 10 --out "$W/built"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
 
-$B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 4000 --threads 2 --seed 0 --image-size 96 --out vla/checkpoints/planner_10hz.pt
+$B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 5000 --threads 2 --seed 0 --image-size 96 \
+    --wrist-crop 0.5 0.64 0.42 --out vla/checkpoints/planner_10hz.pt
 $B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/corrector_10hz.pt
 $B/selfvla train --role e2e --hz 10 --data "$W/built/e2e_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_10hz.pt
 
-# 30 Hz: the same recordings at the recording rate (the 30 Hz planner at 64x64 images: three times the frames)
+# 30 Hz: the recordings before the fine-yaw ones, at the recording rate (the 30 Hz planner at 64x64
+# images, two views: three times the frames; not retrained with the fine-yaw data and the wrist crop)
 $B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full --kinds planner --hz 30 --out "$W/built"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 30 --out "$W/built"
 $B/selfvla train --role planner --hz 30 --data "$W/built/planner_30hz" --steps 4000 --threads 2 --seed 0 --out vla/checkpoints/planner_30hz.pt

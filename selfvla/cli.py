@@ -180,8 +180,9 @@ def _add_data_commands(sub) -> None:
 
 def _policy_arguments(p: argparse.ArgumentParser) -> None:
     """What `demo` and `eval` share: the policies and the cell they run on."""
-    p.add_argument("--planner", choices=["torch", "scripted"], default="scripted",
-                   help="policy backend of the planner and the corrector (scripted: the privileged operator; torch: the shipped checkpoints)")
+    p.add_argument("--planner", choices=["torch", "scripted"], default="torch",
+                   help="policy backend of the planner and the corrector (torch: the shipped learned checkpoints; "
+                        "scripted: the privileged operator, an upper bound)")
     p.add_argument("--hz", type=int, choices=[10, 30], default=10, help="policy rate (picks the checkpoints)")
     p.add_argument("--planner-checkpoint", help="torch: another planner checkpoint (file or shipped name, e.g. planner_paper8_10hz)")
     p.add_argument("--split", choices=["paper8", "train", "test"], default="test",

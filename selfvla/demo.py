@@ -8,6 +8,7 @@ import contextlib
 import json
 from collections.abc import Iterator
 
+from schemas.errors import ConfigError
 from selfvla.bus_client import tool_session
 from selfvla.ctl import print_report, report_json, start_episode, wait_for_report
 from selfvla.procman import CellProcesses
@@ -20,6 +21,10 @@ LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", 
 
 def policy_overrides(backend: str, hz: int, stop_offset_mm: float = 0.0, planner_checkpoint: str | None = None) -> dict:
     runtime = {"rate_hz": float(hz)}
+    if backend == "torch" and stop_offset_mm:
+        raise ConfigError("--stop-offset-mm moves the scripted planner's stop: use it with --planner scripted")
+    if backend == "scripted" and planner_checkpoint:
+        raise ConfigError("--planner-checkpoint is a learned planner: use it with --planner torch")
     if backend == "torch":
         names = LEARNED[hz]
         planner = {"backend": "torch", "runtime": runtime, "checkpoint": planner_checkpoint or names["planner"]}

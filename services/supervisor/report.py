@@ -33,6 +33,18 @@ class ReportConfig:
     angle_tolerance_deg: float = 5.0
 
 
+def in_pregrasp_region(tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float,
+                       tolerance_rad: float | None = None, config: ReportConfig = ReportConfig()) -> bool:
+    """Horizontal distance within ``tolerance_m``, orientation within ``tolerance_rad`` (else the
+    config's angle), height within the config's."""
+    tcp, target = np.asarray(tcp_pose, dtype=float), np.asarray(pregrasp_pose, dtype=float)
+    horizontal = float(np.linalg.norm(tcp[:2] - target[:2]))
+    angle = np.rad2deg(P.rotation_angle(P.orientation_error(target, tcp)))
+    limit = config.angle_tolerance_deg if tolerance_rad is None else np.rad2deg(tolerance_rad)
+    return bool(horizontal <= tolerance_m and abs(tcp[2] - target[2]) <= config.height_tolerance_m
+                and angle <= limit + 1e-9)
+
+
 class TruthLog:
     """What ground truth showed during one episode. Feed :meth:`observe` with every truth sample and
     :meth:`planner_stopped` once, when the planner's stop token is accepted."""
@@ -64,14 +76,7 @@ class TruthLog:
 
     def in_region(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float,
                   tolerance_rad: float | None = None) -> bool:
-        """Horizontal distance within ``tolerance_m``, orientation within ``tolerance_rad`` (else the
-        config's angle), height within the config's."""
-        tcp, target = np.asarray(tcp_pose, dtype=float), np.asarray(pregrasp_pose, dtype=float)
-        horizontal = float(np.linalg.norm(tcp[:2] - target[:2]))
-        angle = np.rad2deg(P.rotation_angle(P.orientation_error(target, tcp)))
-        limit = self.config.angle_tolerance_deg if tolerance_rad is None else np.rad2deg(tolerance_rad)
-        return bool(horizontal <= tolerance_m and abs(tcp[2] - target[2]) <= self.config.height_tolerance_m
-                    and angle <= limit + 1e-9)
+        return in_pregrasp_region(tcp_pose, pregrasp_pose, tolerance_m, tolerance_rad, self.config)
 
     def disassembled(self, task: str) -> bool:
         steps_done = task != "cpu" or all(step in self.seen for step in CPU_STEPS)

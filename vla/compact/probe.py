@@ -15,6 +15,7 @@ from schemas.messages import Mode, ModeAnnouncement, Observation, ServoChunk
 from services.robot_bridge.core import CommandRefused
 from services.robot_bridge.service import BridgeConfig, camera_images
 from services.robot_bridge.sim import placements
+from services.supervisor.report import in_pregrasp_region
 from vla.backends.scripted_motion import error
 from vla.backends.torch_policy import TorchBackend
 from vla.checkpoints import resolve_checkpoint
@@ -68,11 +69,15 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: st
                                               steps=decision.steps.tolist()))
                     except CommandRefused:
                         refused += 1
-            pos, rot = error(cell.tcp_pose(), np.asarray(cell.pregrasp_pose()))
+            tcp, target = cell.tcp_pose(), np.asarray(cell.pregrasp_pose())
+            pos, rot = error(tcp, target)
             tol = cell.task.tolerance
+            # the episode report's region (horizontal distance, height, angle): what `selfvla eval` counts
+            region = in_pregrasp_region(tcp, target, tol.position_mm / 1000.0, np.deg2rad(tol.yaw_deg))
             rows.append({"seed": int(s), "stopped": stopped, "error_mm": round(pos * 1000, 2),
+                         "horizontal_mm": round(float(np.linalg.norm(tcp[:2] - target[:2])) * 1000, 2),
                          "error_deg": round(float(np.rad2deg(rot)), 2), "time_s": round(cell.time - t0, 2),
-                         "in_region": bool(stopped and pos * 1000 <= tol.position_mm and np.rad2deg(rot) <= tol.yaw_deg)})
+                         "in_region": bool(stopped and region)})
     finally:
         rec.close()
     stops = [r for r in rows if r["stopped"]]

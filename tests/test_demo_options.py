@@ -1,0 +1,23 @@
+"""`selfvla demo` / `selfvla eval` options: the learned policies by default, and options that only one
+backend honours refused with the other instead of silently ignored."""
+
+import pytest
+
+from schemas.errors import ConfigError
+from selfvla.cli import build_parser
+from selfvla.demo import policy_overrides
+
+
+def test_the_learned_checkpoints_are_the_default():
+    args = build_parser().parse_args(["demo"])
+    assert args.planner == "torch"
+    policies = policy_overrides(args.planner, args.hz)
+    assert policies["planner"]["checkpoint"] == "planner_10hz" and policies["corrector"]["checkpoint"] == "corrector_10hz"
+
+
+def test_options_of_the_other_backend_are_refused():
+    with pytest.raises(ConfigError, match="stop-offset-mm"):
+        policy_overrides("torch", 10, stop_offset_mm=10.0)
+    with pytest.raises(ConfigError, match="planner-checkpoint"):
+        policy_overrides("scripted", 10, planner_checkpoint="planner_paper8_10hz")
+    assert policy_overrides("scripted", 10, stop_offset_mm=10.0)["planner"]["scripted"] == {"stop_offset_mm": 10.0}
