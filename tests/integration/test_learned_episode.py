@@ -33,3 +33,17 @@ def test_learned_planner_drives_the_episode_from_images_only(session):
     # Either the planner stopped and the skill ran, or the episode hit its limit in the planner phase:
     # both are reported, and nothing else may end it.
     assert Mode.SKILL in modes or "time limit" in report.ended_because, report
+
+
+def test_the_shipped_planner_stops_near_the_pregrasp_pose_on_held_out_placements():
+    """The shipped planner, fed what the bridge publishes: it stops on each of three held-out placements
+    per task, near the pre-grasp pose (within twice the task's tolerance here, so that a slower or
+    different machine cannot flake it; `selfvla bench policy` measures the region itself)."""
+    from vla.compact.probe import approach_probe
+
+    for task in ("cpu", "ram"):
+        result = approach_probe("planner_10hz", task, trials=3, seed=11, progress=False)
+        tol = result["tolerance"]
+        assert result["stopped"] == 3, result["episodes"]
+        for row in result["episodes"]:
+            assert row["horizontal_mm"] <= 2 * tol["mm"] and row["error_deg"] <= 2 * tol["deg"], row
