@@ -31,12 +31,12 @@ class SupervisorConfig(Frozen):
     # Timeout of requests to other services (skill selection and invocation, sim reset) (s).
     request_timeout_s: float = 3.0
     # Episode time limit on the bridge clock (s).
-    episode_time_limit_s: float = 240.0
+    episode_time_limit_s: float = LoopConfig.episode_time_limit_s
     # The planner's and the corrector's phases fail after this long without their stop token (s).
-    planner_time_limit_s: float = 60.0
-    corrector_time_limit_s: float = 90.0
+    planner_time_limit_s: float = LoopConfig.planner_time_limit_s
+    corrector_time_limit_s: float = LoopConfig.corrector_time_limit_s
     # Corrections allowed per episode.
-    max_corrector_attempts: int = 2
+    max_corrector_attempts: int = LoopConfig.max_corrector_attempts
     # Backend names written into reports (what the planner and corrector services run).
     planner_backend: str = "scripted"
     corrector_backend: str = "scripted"

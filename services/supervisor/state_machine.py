@@ -28,7 +28,7 @@ CORRECTABLE = frozenset({"grasp_failed", "dropped"})  # skill failures the corre
 class LoopConfig:
     """Limits and wiring of an episode."""
 
-    episode_time_limit_s: float = 300.0  # an episode still active after this long fails (bridge clock)
+    episode_time_limit_s: float = 240.0  # an episode still active after this long fails (bridge clock)
     # A policy holding control this long without its stop token fails the episode (bridge clock, s):
     # a planner hovering a few mm off never stops, and should not use up the whole episode.
     planner_time_limit_s: float = 60.0
