@@ -26,8 +26,6 @@ class TorchBackend:
             raise ConfigError(f"checkpoint {checkpoint} was trained for the {ck.role} role, not {role}")
         if rate_hz is not None and abs(ck.hz - rate_hz) > 1e-6:
             raise ConfigError(f"checkpoint {checkpoint} runs at {ck.hz:g} Hz; the runtime is set to {rate_hz:g} Hz")
-        self.cameras = tuple(self.policy.config.cameras)
-        self.size = self.policy.config.image_size
         self.chunk_steps = self.policy.config.chunk_steps
 
     def reset(self, task: str, instruction: str) -> None:
@@ -38,7 +36,7 @@ class TorchBackend:
 
     def images(self, obs: Observation) -> np.ndarray:
         c = self.policy.config
-        return view_images({img.camera: img.jpeg for img in obs.images}, c.cameras, c.crops, self.size)
+        return view_images({img.camera: img.jpeg for img in obs.images}, c.cameras, c.crops, c.image_size)
 
     def infer(self, obs: Observation) -> np.ndarray:
         return self.policy.act(self.images(obs), np.asarray(obs.state.tcp_pose), obs.state.gripper_width)

@@ -30,10 +30,6 @@ def decode_rgb(jpeg: bytes) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
-def decode_image(jpeg: bytes, size: int) -> np.ndarray:
-    return resize_image(decode_rgb(jpeg), size)
-
-
 def crop_window(rgb: np.ndarray, center_x: float, center_y: float, size: float) -> np.ndarray:
     """The square window of side ``size`` x the image's shorter side around (center_x, center_y)
     (fractions of width and height), moved inside the image where it would stick out."""
