@@ -241,7 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--image-size", type=int, default=64)
     tr.add_argument("--wrist-crop", type=float, nargs=3, metavar=("CX", "CY", "SIZE"),
                     help="a third view: the full-resolution wrist-image window of side SIZE around (CX, CY), all "
-                         "fractions of the image (e.g. 0.5 0.63 0.375: where the component lies at the pre-grasp pose)")
+                         "fractions of the image (e.g. 0.5 0.64 0.42: where the component lies at the pre-grasp pose)")
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--seed", type=int, default=0)
     tr.set_defaults(fn=_cmd_train)

@@ -25,8 +25,8 @@ class CropConfig(Frozen):
 
     camera: str = "wrist"
     center_x: float = 0.5
-    center_y: float = 0.63
-    size: float = 0.375
+    center_y: float = 0.64
+    size: float = 0.42
 
 
 class ModelConfig(Frozen):
