@@ -65,8 +65,6 @@ INDUCED_FAILURE_FORCE_SCALE = 2.5  # of knock_out_force: the poker's force limit
 FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp failure pushes it out
 MAX_FAILURE_PUSHES = 3  # pushes of one induced failure, each FAILURE_LIFT higher, while the part stays held
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
-_QPOS_SIZE = {int(mujoco.mjtJoint.mjJNT_FREE): 7, int(mujoco.mjtJoint.mjJNT_BALL): 4,
-              int(mujoco.mjtJoint.mjJNT_SLIDE): 1, int(mujoco.mjtJoint.mjJNT_HINGE): 1}
 
 
 @dataclass
@@ -115,10 +113,11 @@ class SimCell:
         self._failure_close_z = 0.0  # component height at that close
         self._failure_from_seat = True  # closed on it in its seat
         self._robot_root = self.model.body_rootid[self.model.site_bodyid[self._tcp]]
+        m = self.model
+        ends = np.append(m.jnt_qposadr[1:], m.nq)  # a joint's qpos runs up to the next joint's
         self._scene_qpos = np.concatenate([  # qpos of everything but the robot (parts, lever, bracket)
-            np.arange(self.model.jnt_qposadr[j], self.model.jnt_qposadr[j] + _QPOS_SIZE[int(self.model.jnt_type[j])])
-            for j in range(self.model.njnt) if self.model.body_rootid[self.model.jnt_bodyid[j]] != self._robot_root]
-            or [np.zeros(0, dtype=int)])
+            np.arange(m.jnt_qposadr[j], ends[j]) for j in range(m.njnt)
+            if m.body_rootid[m.jnt_bodyid[j]] != self._robot_root] or [np.zeros(0, dtype=int)])
         self._free_grasp: tuple[bytes, np.ndarray] | None = None  # (scene qpos key, clear free grasp)
 
     # --- episode ---------------------------------------------------------------------------------

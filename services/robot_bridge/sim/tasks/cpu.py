@@ -111,6 +111,7 @@ TRAY = Tray(name="cpu_tray", center=(0.40, -0.55))
 PLACE_TCP_ABOVE_FLOOR = 22 * MM  # CPU ~4 mm above the tray floor when released
 OUT_OF_SEAT_HEIGHT = POST_HEIGHT  # CPU bottom above this: out of the cavity (3 mm above the walls)
 SEATED_TILT = np.deg2rad(5.0)  # tilted more than this (leaning on a wall after a drop): not seated either
+_SEATED_TILT_COS = float(np.cos(SEATED_TILT))  # out_of_seat runs every physics step while a failure is armed
 
 SLOW = dict(speed=0.02, accel=0.5, blend=0.0001)
 MEDIUM = dict(speed=0.08, accel=1.0, blend=0.002)
@@ -294,8 +295,8 @@ class CpuTask(Task):
     def out_of_seat(self, data: mujoco.MjData) -> bool:
         local = P.relative(self._frame, body_pose(data, self._cpu))
         in_cavity = max(abs(local[0]), abs(local[1])) < CPU_HALF[0] + max(CLEARANCE, CLEARANCE_Y) + WALL_THICKNESS
-        tilt = np.arccos(np.clip(P.rotvec_to_matrix(local[3:6])[2, 2], -1.0, 1.0))
-        return bool(not in_cavity or local[2] - CPU_HALF[2] > OUT_OF_SEAT_HEIGHT or tilt > SEATED_TILT)
+        tilted = P.rotvec_to_matrix(local[3:6])[2, 2] < _SEATED_TILT_COS
+        return bool(not in_cavity or local[2] - CPU_HALF[2] > OUT_OF_SEAT_HEIGHT or tilted)
 
     def truth(self, model: mujoco.MjModel, data: mujoco.MjData, grasp: GraspContacts) -> dict:
         pose = body_pose(data, self._cpu)
