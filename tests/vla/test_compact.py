@@ -62,13 +62,20 @@ def test_a_crop_is_the_full_resolution_window_moved_inside_the_image():
     assert corner.shape == (100, 100, 3) and corner[0, -1, 0] == 299 % 256 and corner[0, 0, 1] == 0
 
 
-def test_views_are_the_whole_images_then_the_crops_each_decoded_once():
+def test_views_are_the_whole_images_then_the_crops_each_decoded_once(monkeypatch):
     rng = np.random.default_rng(0)
     wrist = (rng.random((128, 128, 3)) * 255).astype(np.uint8)
     side = np.full((128, 128, 3), 90, np.uint8)
     jpegs = {"wrist": encode_jpeg(wrist, 95), "side": encode_jpeg(side, 95)}
     crop = CropConfig(camera="wrist", center_x=0.5, center_y=0.5, size=0.25)  # 32 px: native at 32
+    import vla.compact.features as features
+
+    decoded_jpegs = []
+    decode = features.decode_rgb
+    monkeypatch.setattr(features, "decode_rgb", lambda jpeg: decoded_jpegs.append(jpeg) or decode(jpeg))
     views = view_images(jpegs, ("wrist", "side"), (crop,), 32)
+    monkeypatch.undo()
+    assert sorted(decoded_jpegs) == sorted(jpegs.values())  # the wrist JPEG once for its view and its crop
     assert views.shape == (3, 32, 32, 3) and views.dtype == np.uint8
     decoded = view_images(jpegs, ("wrist",), (), 128)[0]
     np.testing.assert_array_equal(views[2], decoded[48:80, 48:80])  # the crop is full resolution
