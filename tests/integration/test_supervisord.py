@@ -92,7 +92,14 @@ def test_up_status_kill_restart_down(cell_procs):
         os.kill(pids["planner"], signal.SIGKILL)
         kinds = next_kinds(2, 60)
         assert kinds == [zenoh.SampleKind.DELETE, zenoh.SampleKind.PUT], kinds
-        assert cell_status(session, cell)["services"]["planner"]["alive"]
+        # the status is a liveliness query of its own, answered a moment later than the subscriber's PUT
+        # on a loaded machine (CI saw one miss while the new planner was still loading its model)
+        deadline = time.monotonic() + 30
+        # alive, and the restarted process answers its own status query
+        while not ((planner := cell_status(session, cell)["services"]["planner"])["alive"]
+                   and planner["received"] is not None):
+            assert time.monotonic() < deadline, planner
+            time.sleep(0.2)
     deadline = time.monotonic() + 30
     while "planner" not in (new_pids := cell_procs.service_pids()) and time.monotonic() < deadline:
         time.sleep(0.2)  # supervisord says STARTING until startsecs has passed
