@@ -116,7 +116,8 @@ def _cmd_record(args) -> int:
     config = RecordConfig(noise_m=args.noise_mm / 1000.0, noise_rad=math.radians(args.noise_deg),
                           fine_angular_speed=fine_angular_speed, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
                           kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability,
-                          takeover_checkpoint=args.takeover, takeover_after_s=tuple(args.takeover_after_s))
+                          takeover_checkpoint=args.takeover, takeover_after_s=tuple(args.takeover_after_s),
+                          failure_kind=args.failure_kind)
     print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config)))
     return 0
 
@@ -143,6 +144,9 @@ def _add_data_commands(sub) -> None:
     rec.add_argument("--placements", choices=["paper8", "random"], default="paper8",
                      help="paper8: the 8 fixed placements; random: the training distribution (never test)")
     rec.add_argument("--failure-share", type=float, default=0.2, help="share of episodes with an induced grasp failure")
+    rec.add_argument("--failure-kind", choices=["pickup", "transport", "mixed"], default="pickup",
+                     help="pickup: the grasp fails as the part leaves its seat; transport: the part is knocked out "
+                          "of the fingers in the transport and falls onto the board; mixed: the two in turn")
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--noise-mm", type=float, default=0.0,
                      help="operator's DART-style execution noise, per-step std (mm), fading near the target")

@@ -26,6 +26,7 @@ from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from services.robot_bridge.core import BridgeCore, CommandRefused, CoreConfig, StepOutput
 from services.robot_bridge.motion import MotionLimits
+from services.robot_bridge.sim.knockout import TransportKnockOut
 
 POLICY_CONTROLLERS = ("planner", "corrector")
 
@@ -90,8 +91,7 @@ class BridgeService(Service):
         self._sim0 = robot.time
         self._next_truth_t = 0.0
         self._truth_seq = 0
-        self._pending_knockout = False
-        self._knockout_from: np.ndarray | None = None  # TCP position where the monitor armed
+        self._transport_knockout = TransportKnockOut(self.config.knock_out_transport_m)
         self._held: list[tuple[float, str, Any, Any]] = []  # (wall deadline, key, command, apply)
         k = self.keys
         # Mode first: each loop turn drains channels in this order, so a command is judged against
@@ -151,7 +151,7 @@ class BridgeService(Service):
         elif p.at == "now":
             self.sim.knock_out()
         else:
-            self._pending_knockout = True  # in the transport after the next arming of the drop monitor
+            self._transport_knockout.schedule()  # in the transport after the next arming of the drop monitor
 
     def _on_reset(self, request: SimReset) -> ControlReply:
         if self.core.moving:
@@ -238,15 +238,9 @@ class BridgeService(Service):
 
     def _sim_extras(self) -> None:
         sim = self.sim
-        if self._pending_knockout and not self.core.monitor.armed:
-            self._knockout_from = None  # measured from the arming that starts a transport
-        elif self._pending_knockout:
-            position = sim.tcp_pose()[:3]
-            if self._knockout_from is None:
-                self._knockout_from = position
-            if np.linalg.norm(position - self._knockout_from) >= self.config.knock_out_transport_m:
-                self._pending_knockout, self._knockout_from = False, None
-                sim.knock_out()
+        knockout = self._transport_knockout
+        if knockout.pending and knockout.due(self.core.monitor.armed, sim.tcp_pose()[:3]):
+            sim.knock_out()
         if sim.time + 1e-9 >= self._next_truth_t:
             self._publish_truth()
 

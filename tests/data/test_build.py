@@ -49,8 +49,9 @@ def test_stop_frames_repeat_the_last_observation_with_zero_motion_and_the_stop_t
 
 
 def test_datasets_split_by_phase():
+    # the skill extracts and places; the part is knocked out in the transport; the corrector regrasps
     phases = ["approach"] * 5 + ["skill"] * 8 + ["correction"] * 4 + ["resume"] * 3
-    segments = ["none"] * 5 + ["pick"] * 3 + ["lift"] * 2 + ["none"] * 3 + ["none"] * 7
+    segments = ["none"] * 5 + ["pick"] * 3 + ["lift"] * 2 + ["place"] * 3 + ["none"] * 4 + ["place"] * 3
     ep = synthetic(phases, segments)
     (planner,) = dataset_episodes("planner", ep)
     assert set(planner.frames["phase"]) == {PHASES.index("approach")} and len(planner) == 5
@@ -60,6 +61,20 @@ def test_datasets_split_by_phase():
     assert pick_and_lift_segments(ep) == [(5, 10)]
     (e2e,) = dataset_episodes("e2e", ep)
     assert len(e2e) == len(ep)
+
+
+def test_the_corrector_learns_no_stop_with_empty_fingers():
+    # the skill's grasp check fails after the lift (the correction follows at once), and the first of two
+    # corrections ends without the part: neither is a corrector example, the second correction is
+    phases = ["approach"] * 5 + ["skill"] * 5 + ["correction"] * 4 + ["resume"] * 2 + ["correction"] * 6
+    segments = ["none"] * 5 + ["pick"] * 3 + ["lift"] * 2 + ["none"] * 4 + ["place"] * 2 + ["none"] * 6
+    ep = synthetic(phases, segments)
+    assert pick_and_lift_segments(ep) == []
+    ep.meta["correction_held"] = [False, True]
+    (corrector,) = dataset_episodes("corrector", ep)
+    assert corrector.meta["segment_frames"] == [16, 22]
+    ep.meta.pop("correction_held")  # recorded before the label: every correction is kept
+    assert len(dataset_episodes("corrector", ep)) == 2
 
 
 @settings(max_examples=40, deadline=None)

@@ -1,8 +1,8 @@
 """The paper's datasets from raw recordings (DESIGN.md section 7), as pure functions over episodes.
 
 - planner: each approach segment + the stop action;
-- corrector: each correction segment, and each skill pick-and-lift (the skill's pick and lift path
-  segments), + the stop action;
+- corrector: each correction segment that ended holding the component, and each skill pick-and-lift
+  that extracted it (the skill's pick and lift path segments), + the stop action;
 - e2e: full episodes, no stop frames.
 Each at the recording rate (30 Hz) and downsampled (10 Hz). The stop action: three consecutive frames
 repeating the segment's last observation, with zero delta motion and gripper STOP_TOKEN. Downsampling
@@ -41,11 +41,30 @@ def phase_segments(episode: Episode, phase: str) -> list[tuple[int, int]]:
 
 
 def pick_and_lift_segments(episode: Episode) -> list[tuple[int, int]]:
-    """The skill phase's pick and lift path segments (one run each time the skill extracts)."""
+    """The skill phase's pick and lift path segments that extracted the component: the skill went on to
+    its placement. A pick-and-lift whose grasp check failed ends with empty closed fingers, and as a
+    corrector example (+ the stop action) it would teach stopping with nothing in the gripper."""
     f = episode.frames
     skill = f["phase"] == PHASES.index("skill")
     picking = np.isin(f["segment"], [SEGMENTS.index("pick"), SEGMENTS.index("lift")])
-    return runs(skill & picking)
+    placing = skill & (f["segment"] == SEGMENTS.index("place"))
+    kept = []
+    for a, b in runs(skill & picking):
+        rest = skill[b:]
+        end = b + (int(np.argmin(rest)) if not rest.all() else len(rest))  # the skill phase's end
+        if placing[b:end].any():
+            kept.append((a, b))
+    return kept
+
+
+def correction_segments(episode: Episode) -> list[tuple[int, int]]:
+    """The correction segments that ended holding the component (the recorder notes it at each
+    corrector stop token from the cell's ground truth: a data-curation label no policy sees)."""
+    found = phase_segments(episode, "correction")
+    held = episode.meta.get("correction_held")
+    if held is None:  # recorded before the label existed
+        return found
+    return [s for s, ok in zip(found, held) if ok]
 
 
 def with_stop(episode: Episode, n: int = STOP_FRAMES) -> Episode:
@@ -146,7 +165,7 @@ def dataset_episodes(kind: str, raw: Episode) -> list[Episode]:
     if kind == "planner":
         parts = [(s, "approach") for s in phase_segments(raw, "approach")]
     elif kind == "corrector":
-        parts = [(s, "correction") for s in phase_segments(raw, "correction")]
+        parts = [(s, "correction") for s in correction_segments(raw)]
         parts += [(s, "pick_and_lift") for s in pick_and_lift_segments(raw)]
     elif kind == "e2e":  # whole episodes only: not those a recording cut short (--stop-after)
         return [] if raw.meta.get("ended_because", "").startswith("stopped after") else [raw.select(np.arange(len(raw)))]

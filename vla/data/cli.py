@@ -23,6 +23,13 @@ def fails(index: int, share: float) -> bool:
     return int((index + 1) * share) > int(index * share)
 
 
+def failure_kind_of(kind: str, index: int) -> str:
+    """An episode's failure kind: "mixed" takes pickup and transport in turn."""
+    if kind == "mixed":
+        return ("pickup", "transport")[index % 2]
+    return kind
+
+
 def record(task: str, episodes: int, out: str | Path, placements: str = "paper8", failure_share: float = 0.2,
            seed: int = 0, config=None, cell_config: str | None = None, progress: bool = True) -> dict:
     """Record episodes 0..episodes-1 into ``out``, skipping those already there (resume)."""
@@ -44,6 +51,8 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
     # so recordings made before they existed still resume)
     demonstration = ("noise_rad", "fine_angular_speed", "kick_m", "kick_rad", "kick_probability")
     run.update({k: getattr(config, k) for k in demonstration if getattr(config, k)})
+    if config.failure_kind != "pickup":
+        run["failure_kind"] = config.failure_kind
     if config.takeover_checkpoint is not None:
         run["takeover"] = {"checkpoint": config.takeover_checkpoint, "after_s": list(config.takeover_after_s)}
     run_file = out / _RUN_FILE
@@ -62,7 +71,8 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
         for i in tqdm(todo, desc=f"record {task}", unit="ep", disable=not progress):
             s = episode_seed(seed, i)
             placement = pl.sample("paper8", i) if split == "paper8" else pl.sample("train", s)
-            ep = recorder.record(EpisodeSpec(task, placement, split, s, fails(i, failure_share)))
+            ep = recorder.record(EpisodeSpec(task, placement, split, s, fails(i, failure_share),
+                                             failure_kind_of(config.failure_kind, i)))
             ep.meta["episode_index"] = i
             write_episode(out, i, ep)
             results.append(ep.meta)

@@ -22,6 +22,7 @@ from services.common.config import Frozen, load_config
 from services.robot_bridge.core import BridgeCore, CommandRefused
 from services.robot_bridge.motion import MotionLimits
 from services.robot_bridge.service import BridgeConfig, camera_images, truth_message
+from services.robot_bridge.sim.knockout import TransportKnockOut
 from services.skills.execution import SendPath, SetDropMonitor, SkillExecution, StopArm
 from services.skills.library import Skill, load_library
 from vla.backends.scripted import ScriptedConfig, ScriptedCorrector, ScriptedPlanner
@@ -50,6 +51,10 @@ class RecordConfig(Frozen):
     jpeg_quality: int = 95
     # An episode still running after this much robot time ends unsuccessful (s).
     max_time_s: float = 120.0
+    # Where an episode's induced failure strikes: "pickup" (the skill's grasp fails as the component
+    # leaves its seat), "transport" (the part is knocked out of the fingers in the transport, as
+    # ``selfvla demo --knock-out`` does, and falls onto the board), "mixed" (the two in turn).
+    failure_kind: Literal["pickup", "transport", "mixed"] = "pickup"
     # Corrections allowed per episode (the supervisor's max_corrector_attempts).
     max_corrections: int = 1
     # Human-like variation of the operator per episode: speed scale range, wander amplitude range (m).
@@ -86,6 +91,7 @@ class EpisodeSpec:
     split: str
     seed: int
     grasp_failure: bool
+    failure_kind: Literal["pickup", "transport"] = "pickup"
 
 
 def skill_for(task: str, library_dir: Path = LIBRARY_DIR) -> Skill:
@@ -157,6 +163,7 @@ class EpisodeRecorder:
         self.core = BridgeCore(core, self.cell, MotionLimits(**{**bridge.limits, **config.limits}))
         self.runtime = RuntimeConfig()
         self.cameras = bridge.cameras
+        self.knockout_transport_m = bridge.knock_out_transport_m
         self.learner = None
         if config.takeover_checkpoint is not None:
             from vla.backends.torch_policy import TorchBackend
@@ -196,6 +203,8 @@ class _Run:
         self.controller = ""
         self.execution: SkillExecution | None = None
         self.corrections = 0
+        self.correction_held: list[bool] = []  # at each corrector stop token (ground truth, for curation)
+        self.transport_knockout = TransportKnockOut(rec.knockout_transport_m)
         self.ended = ""
         self.obs_seq = self.truth_seq = 0
         self.next_infer_t = 0.0
@@ -235,6 +244,9 @@ class _Run:
         self.give_to_policy(self.rec.learner or self.planner, Mode.PLANNER, "planner", "approach")
         while not self.ended:
             out = self.core.step()
+            knockout = self.transport_knockout
+            if knockout.pending and knockout.due(self.core.monitor.armed, self.cell.tcp_pose()[:3]):
+                self.cell.knock_out()
             if self.execution is not None:
                 for progress in out.progress:
                     self.perform(self.execution.on_progress(progress))
@@ -267,10 +279,14 @@ class _Run:
         obs = Observation(t=self.cell.time, seq=self.obs_seq, state=self.core.state(),
                           images=[CameraImage(camera="wrist", width=8, height=8, jpeg=_PLACEHOLDER_JPEG)])
         decision = self.policy.act(obs)
+        if decision.stop and self.phase == "correction":
+            self.correction_held.append(bool(self.cell.truth()["component_held"]))
         if decision.stop and self.config.stop_after in ("approach", "correction") and self.phase == self.config.stop_after:
             self.ended = f"stopped after {self.phase}"
         elif decision.stop:
-            if self.phase == "approach" and self.spec.grasp_failure:
+            if self.phase == "approach" and self.spec.grasp_failure and self.spec.failure_kind == "transport":
+                self.transport_knockout.schedule()
+            elif self.phase == "approach" and self.spec.grasp_failure:
                 self.cell.induce_grasp_failure()
             self.start_skill("full" if self.phase == "approach" else "resume")
         elif decision.steps is not None:
@@ -347,6 +363,8 @@ class _Run:
             "seed": self.spec.seed, "fps": self.config.fps, "frames": int(len(phases)),
             "image_size": [self.config.image_height, self.config.image_width], "cameras": list(CAMERAS),
             "grasp_failure_induced": self.spec.grasp_failure, "corrections": self.corrections,
+            "failure_kind": self.spec.failure_kind if self.spec.grasp_failure else None,
+            "correction_held": self.correction_held,
             "phase_counts": {name: int(np.sum(phases == i)) for i, name in enumerate(PHASES)},
             "ended_because": self.ended, "duration_s": round(self.cell.time - t0, 4),
             "success": bool(truth.get("component_placed", False)),
