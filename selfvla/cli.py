@@ -183,7 +183,7 @@ def _add_data_commands(sub) -> None:
 
 
 def _policy_arguments(p: argparse.ArgumentParser) -> None:
-    """What `demo` and `eval` share: the policies and the cell they run on."""
+    """What `demo` and `eval` share: the policies, the cell they run on, the episode options."""
     p.add_argument("--planner", choices=["torch", "scripted"], default="torch",
                    help="policy backend of the planner and the corrector (torch: the shipped learned checkpoints; "
                         "scripted: the privileged operator, an upper bound)")
@@ -193,6 +193,8 @@ def _policy_arguments(p: argparse.ArgumentParser) -> None:
                    help="placement distribution (test: held out)")
     p.add_argument("--stop-offset-mm", type=float, default=0.0,
                    help="scripted planner stops this far from the pre-grasp pose (tolerance studies)")
+    p.add_argument("--knock-out", action="store_true",
+                   help="knock the component out of the gripper in the transport (the corrector's recovery)")
     p.add_argument("--pacing", choices=["fast", "realtime"], default="fast")
     p.add_argument("--timeout", type=float, default=900.0, help="seconds to wait for each report")
     p.add_argument("--config", help="base cell config (default deploy/config/sim.yaml)")
@@ -220,8 +222,6 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--task", choices=["cpu", "ram"], default="cpu")
     demo.add_argument("--mode", choices=["selfvla", "e2e"], default="selfvla")
     demo.add_argument("--seed", type=int, default=0, help="placement seed")
-    demo.add_argument("--knock-out", action="store_true",
-                      help="knock the component out of the gripper during placement (recovery)")
     _policy_arguments(demo)
     demo.add_argument("--json", action="store_true")
     demo.set_defaults(fn=_cmd_demo)

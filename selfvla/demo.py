@@ -64,10 +64,14 @@ def running_cell(args, quiet: bool) -> Iterator:
         procs.down()
 
 
+def episode_options(args) -> dict:
+    """The supervisor's episode options from `demo`'s and `eval`'s arguments."""
+    return {"knock_out": "placement"} if args.knock_out else {}
+
+
 def run_demo(args) -> int:
     with running_cell(args, args.json) as (session, cell):
-        options = {"knock_out": "placement"} if args.knock_out else {}
-        reply = start_episode(session, cell, args.task, args.mode, args.seed, options)
+        reply = start_episode(session, cell, args.task, args.mode, args.seed, episode_options(args))
         if not reply.ok:
             print(json.dumps({"ok": False, "error": reply.message}) if args.json else f"refused: {reply.message}")
             return 1

@@ -9,7 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from selfvla.ctl import start_episode, wait_for_report
-from selfvla.demo import running_cell
+from selfvla.demo import episode_options, running_cell
 
 STAGES = ("approaching", "disassembly", "final_success")
 
@@ -31,14 +31,16 @@ def run_eval(args) -> int:
     with running_cell(args, args.json) as (session, cell):
         for placement_seed in tqdm(trial_seeds(args.seed, args.trials), desc=f"eval {args.task} {args.mode}",
                                    unit="ep", disable=args.json):
-            reply = start_episode(session, cell, args.task, args.mode, placement_seed, {})
+            reply = start_episode(session, cell, args.task, args.mode, placement_seed, episode_options(args))
             if not reply.ok:
                 rows.append({"seed": placement_seed, **{s: False for s in STAGES}, "ended_because": reply.message})
                 continue
             report = wait_for_report(session, cell, reply.episode_id, args.timeout)
             rows.append({"seed": placement_seed, **{s: getattr(report, s) for s in STAGES},
-                         "ended_because": report.ended_because, "duration_s": round(report.duration_s, 2)})
+                         "corrector_attempts": report.corrector_attempts, "ended_because": report.ended_because,
+                         "duration_s": round(report.duration_s, 2)})
     result = summarize(args.task, args.mode, args.planner, args.seed, rows)
+    result["knock_out"] = bool(args.knock_out)
     if args.json:
         print(json.dumps(result))
     else:
@@ -46,5 +48,6 @@ def run_eval(args) -> int:
             marks = " ".join("x" if r[s] else "." for s in STAGES)
             print(f"  seed {r['seed']:>10}  {marks}  {r['ended_because']}")
         n = result["trials"]
-        print(f"{args.task} {args.mode} ({args.planner}): " + ", ".join(f"{s} {result[s]}/{n}" for s in STAGES))
+        knocked = ", knocked out in the transport" if args.knock_out else ""
+        print(f"{args.task} {args.mode} ({args.planner}{knocked}): " + ", ".join(f"{s} {result[s]}/{n}" for s in STAGES))
     return 0

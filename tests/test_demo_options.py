@@ -21,3 +21,12 @@ def test_options_of_the_other_backend_are_refused():
     with pytest.raises(ConfigError, match="planner-checkpoint"):
         policy_overrides("scripted", 10, planner_checkpoint="planner_paper8_10hz")
     assert policy_overrides("scripted", 10, stop_offset_mm=10.0)["planner"]["scripted"] == {"stop_offset_mm": 10.0}
+
+
+@pytest.mark.parametrize("command", ["demo", "eval"])
+def test_a_knock_out_in_the_transport_is_an_episode_option_of_demo_and_eval(command):
+    from selfvla.demo import episode_options
+
+    extra = ["--task", "cpu"] if command == "eval" else []
+    assert episode_options(build_parser().parse_args([command, *extra])) == {}
+    assert episode_options(build_parser().parse_args([command, *extra, "--knock-out"])) == {"knock_out": "placement"}
