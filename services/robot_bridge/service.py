@@ -87,6 +87,9 @@ class BridgeService(Service):
         self._obs_seq = 0
         self._awaiting_obs: int | None = None
         self._awaiting_since = 0.0
+        # Fast pacing: the robot clock before which the controlling policy is not asked again (after an
+        # answer that moved nothing, or none at all), so the clock, and every limit timed on it, runs on.
+        self._policy_rest_until = 0.0
         self._wall0 = time.monotonic()
         self._sim0 = robot.time
         self._next_truth_t = 0.0
@@ -123,6 +126,13 @@ class BridgeService(Service):
             apply(command)
         except CommandRefused as exc:
             self.reject(key, exc.kind, exc.reason)
+            if isinstance(command, ServoChunk) and self._awaiting_obs is not None \
+                    and command.obs_seq >= self._awaiting_obs:
+                # answered, but the answer moves nothing: the arm holds for one observation period before
+                # the policy is asked again (asked at once, a policy repeating the refused chunk would
+                # stop the robot clock, and the supervisor's phase limits with it)
+                self._awaiting_obs = None
+                self._policy_rest_until = self.core.robot.time + 1.0 / self.config.core.obs_hz
             self.publish(self.keys.event_rejected, CommandRejected(
                 t=self.core.robot.time, seq=self.counters.rejected, key=key,
                 source=command.source, reason=exc.reason[:300]))
@@ -157,7 +167,7 @@ class BridgeService(Service):
         if self.core.moving:
             return ControlReply(ok=False, message="the arm is moving: stop it before a reset")
         self.sim.rendered(wait=True)  # frames still rendering show the old episode: never published
-        self._awaiting_obs = None
+        self._awaiting_obs, self._policy_rest_until = None, 0.0
         reset_sim(self.sim, request.task, request.split, request.seed)
         self.core.reset_robot()
         self._realign_clock()
@@ -191,13 +201,15 @@ class BridgeService(Service):
 
     def _policy_tick_due(self) -> bool:
         """Fast pacing: a policy holds authority and its last chunk has run out."""
-        return self.core.authority.controller in POLICY_CONTROLLERS and not self.core.moving
+        return (self.core.authority.controller in POLICY_CONTROLLERS and not self.core.moving
+                and self.core.robot.time >= self._policy_rest_until)
 
     def _waiting_for_policy(self, now: float) -> bool:
         if self._awaiting_obs is None:
             return False
         if now - self._awaiting_since > self.config.fast_wait_s:
-            self._awaiting_obs = None  # the policy is late or dead: step on (the arm holds)
+            self._awaiting_obs = None  # the policy is late or dead: step on (the arm holds) as long as we waited
+            self._policy_rest_until = self.core.robot.time + self.config.fast_wait_s
             self.counters.last_error = "fast pacing: no policy answer in time"
             return False
         return True

@@ -1,13 +1,15 @@
 """The bridge refuses and reports commands that would leave its limits, stops on a stale servo stream,
 and never runs ahead of the wall clock in real-time pacing."""
 
+import threading
 import time
 
 import pytest
 import zenoh
 
 from schemas import codec
-from schemas.messages import (CommandRejected, Mode, ModeAnnouncement, PathCommand, PathWaypoint, ServoChunk)
+from schemas.messages import (CommandRejected, Mode, ModeAnnouncement, Observation, PathCommand, PathWaypoint,
+                              ServoChunk)
 from services.common.config import load_config
 from services.common.session import in_process_config
 from services.robot_bridge.motion import MotionState
@@ -86,3 +88,51 @@ def test_realtime_pacing_never_runs_ahead_of_the_wall_clock():
         advanced, elapsed = bridge.core.robot.time - sim0, time.monotonic() - wall0
     session.close()
     assert 0.0 < advanced <= elapsed + 0.05
+
+
+def test_fast_pacing_runs_on_while_the_policy_answers_with_refused_chunks(bridge_on_bus):
+    """A learned policy that keeps asking for the same out-of-workspace chunk: each is refused, and the
+    robot clock still runs on (it stood still before, so the supervisor's phase limits never fired)."""
+    session, cell, bridge, rejected = bridge_on_bus
+    down = [[0.0, 0.0, -0.02, 0.0, 0.0, 0.0, 0.0]] * 40  # 80 cm down: through the table
+
+    observations = session.declare_subscriber(cell.keys.robot_obs, zenoh.handlers.FifoChannel(64))
+    stop = threading.Event()
+
+    def policy():
+        while not stop.is_set():
+            while rejected.try_recv() is not None:
+                pass  # the fixture's bounded channel: a full one would hold up the bridge's publisher
+            if (sample := observations.try_recv()) is None:
+                time.sleep(0.005)
+                continue
+            obs = codec.decode(sample.payload.to_bytes(), Observation)
+            session.put(cell.keys.cmd_servo, codec.encode(
+                ServoChunk(source="planner", epoch=1, obs_seq=obs.seq, dt=0.1, steps=down)))
+
+    answering = threading.Thread(target=policy, daemon=True)
+    answering.start()
+    try:
+        start = bridge.core.robot.time
+        assert wait_until(lambda: bridge.core.robot.time > start + 1.0, timeout=60), bridge.core.robot.time
+        assert bridge.counters.rejected_by_reason["workspace"] >= 10
+        assert not bridge.core.moving
+    finally:
+        stop.set()
+        answering.join()
+        observations.undeclare()
+
+
+def test_fast_pacing_runs_on_when_the_policy_does_not_answer(bridge_on_bus):
+    """A policy that listens but never answers: after each wait the robot clock runs on as long as the
+    wall clock did, so the supervisor's limits, timed on it, still end the phase."""
+    session, cell, bridge, _ = bridge_on_bus
+    # a ring: a full FIFO nobody drains would hold up the bridge's publisher in this in-process session
+    listener = session.declare_subscriber(cell.keys.robot_obs, zenoh.handlers.RingChannel(4))
+    try:
+        start = bridge.core.robot.time
+        wait = bridge.config.fast_wait_s
+        assert wait_until(lambda: bridge.core.robot.time > start + 2 * wait, timeout=60), bridge.core.robot.time
+        assert bridge.counters.last_error == "fast pacing: no policy answer in time"
+    finally:
+        listener.undeclare()
