@@ -29,14 +29,22 @@ $B/selfvla record --task ram --episodes 110 --placements random $FINE_YAW --stop
 # full demonstrations, half with an induced grasp failure and its correction
 $B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full"
 $B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full"
+# corrections: every episode fails, in turn at pick-up (the grasp fails as the part leaves its seat) and
+# in the transport (knocked out of the fingers onto the board), and ends at the corrector's stop token
+CORRECTIONS="--placements random --noise-mm 1 --failure-share 1 --failure-kind mixed --stop-after correction"
+$B/selfvla record --task ram --episodes 100 $CORRECTIONS --seed 201 --out "$W/raw/ram_corr"
+$B/selfvla record --task cpu --episodes 60 $CORRECTIONS --seed 201 --out "$W/raw/cpu_corr"
+$B/selfvla record --task cpu --episodes 30 $CORRECTIONS --seed 202 --out "$W/raw/cpu_corr2"
 
 $B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full \
     "$W"/raw/{ram,cpu}_fineyaw "$W"/raw/ram_fineyaw2 --kinds planner --hz 10 --out "$W/built"
-$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds corrector e2e --hz 10 --out "$W/built"
+$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full --kinds e2e --hz 10 --out "$W/built"
+$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full "$W"/raw/{ram,cpu}_corr "$W"/raw/cpu_corr2 --kinds corrector --hz 10 --out "$W/built"
 
 $B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 5000 --threads 2 --seed 0 --image-size 96 \
     --wrist-crop 0.5 0.64 0.42 --out vla/checkpoints/planner_10hz.pt
-$B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/corrector_10hz.pt
+$B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 3000 --threads 2 --seed 0 --image-size 96 \
+    --wrist-crop 0.5 0.64 0.42 --out vla/checkpoints/corrector_10hz.pt
 $B/selfvla train --role e2e --hz 10 --data "$W/built/e2e_10hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_10hz.pt
 
 # 30 Hz: the recordings before the fine-yaw ones, at the recording rate (the 30 Hz planner at 64x64
