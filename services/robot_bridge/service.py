@@ -122,12 +122,13 @@ class BridgeService(Service):
         return handle
 
     def _apply(self, key: str, command, apply) -> None:
+        answers = isinstance(command, ServoChunk) and self._awaiting_obs is not None \
+            and command.obs_seq >= self._awaiting_obs  # the awaited policy answer (fast pacing)
         try:
             apply(command)
         except CommandRefused as exc:
             self.reject(key, exc.kind, exc.reason)
-            if isinstance(command, ServoChunk) and self._awaiting_obs is not None \
-                    and command.obs_seq >= self._awaiting_obs:
+            if answers:
                 # answered, but the answer moves nothing: the arm holds for one observation period before
                 # the policy is asked again (asked at once, a policy repeating the refused chunk would
                 # stop the robot clock, and the supervisor's phase limits with it)
@@ -138,8 +139,7 @@ class BridgeService(Service):
                 source=command.source, reason=exc.reason[:300]))
             return
         self.accepted += 1
-        if isinstance(command, ServoChunk) and self._awaiting_obs is not None \
-                and command.obs_seq >= self._awaiting_obs:
+        if answers:
             self._awaiting_obs = None
 
     def _release_held(self, now: float) -> None:
