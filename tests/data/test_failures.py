@@ -6,14 +6,17 @@ import pytest
 
 from services.robot_bridge.sim import placements
 from vla.data.build import dataset_episodes
-from vla.data.cli import failure_kind_of
+from vla.data.cli import failure_kind_of, fails
 from vla.data.episode import PHASES, SEGMENTS
 from vla.data.recorder import EpisodeRecorder, EpisodeSpec, RecordConfig
 
 
 def test_mixed_failures_take_pickup_and_transport_in_turn():
-    assert [failure_kind_of("mixed", i) for i in range(4)] == ["pickup", "transport"] * 2
-    assert failure_kind_of("transport", 3) == "transport"
+    assert [failure_kind_of("mixed", i, 1.0) for i in range(4)] == ["pickup", "transport"] * 2
+    # with half the episodes failing (the odd ones), the failing ones still alternate
+    failing = [i for i in range(8) if fails(i, 0.5)]
+    assert [failure_kind_of("mixed", i, 0.5) for i in failing] == ["pickup", "transport"] * 2
+    assert failure_kind_of("transport", 3, 1.0) == "transport"
 
 
 @pytest.fixture(scope="module")

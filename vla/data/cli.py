@@ -23,10 +23,11 @@ def fails(index: int, share: float) -> bool:
     return int((index + 1) * share) > int(index * share)
 
 
-def failure_kind_of(kind: str, index: int) -> str:
-    """An episode's failure kind: "mixed" takes pickup and transport in turn."""
+def failure_kind_of(kind: str, index: int, share: float) -> str:
+    """Episode ``index``'s failure kind: "mixed" takes pickup and transport in turn over the failing
+    episodes (counted as ``fails`` spreads them, so a share of 0.5 still mixes)."""
     if kind == "mixed":
-        return ("pickup", "transport")[index % 2]
+        return ("pickup", "transport")[int(index * share) % 2]
     return kind
 
 
@@ -72,7 +73,7 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
             s = episode_seed(seed, i)
             placement = pl.sample("paper8", i) if split == "paper8" else pl.sample("train", s)
             ep = recorder.record(EpisodeSpec(task, placement, split, s, fails(i, failure_share),
-                                             failure_kind_of(config.failure_kind, i)))
+                                             failure_kind_of(config.failure_kind, i, failure_share)))
             ep.meta["episode_index"] = i
             write_episode(out, i, ep)
             results.append(ep.meta)
