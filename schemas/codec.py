@@ -2,7 +2,7 @@
 
 Wire form: a msgpack array ``[schema, version, body]`` where ``body`` is the model as a map. A receiver
 names the schemas it accepts on a key; anything else is a :class:`DecodeError` with a ``kind`` that
-services count and log (DESIGN.md section 4).
+services count and log (docs/architecture.md, "The wire contract").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Every message on the SELF-VLA bus, as a pydantic model (DESIGN.md section 4).
+"""Every message on the SELF-VLA bus, as a pydantic model (docs/architecture.md, "The wire contract").
 
 Each model carries its schema name and version as class variables; the codec puts them on the wire.
 Models are frozen and strict about types, finite numbers and ranges, so a payload that validates is
@@ -31,6 +31,12 @@ MAX_SERVO_STEP_RAD = 0.5
 MAX_CHUNK_STEPS = 64
 MAX_PATH_WAYPOINTS = 256
 
+# The two disassembly tasks, and the instruction an episode carries when its run request names none.
+Task = Literal["cpu", "ram"]
+TASKS: tuple[Task, ...] = ("cpu", "ram")
+INSTRUCTIONS: dict[str, str] = {"cpu": "extract the CPU from the socket", "ram": "remove the RAM module from the slot"}
+Split = Literal["paper8", "train", "test"]
+
 
 class Message(BaseModel):
     """Base of every wire message."""
@@ -56,6 +62,7 @@ Pose = Annotated[list[Finite], Field(min_length=6, max_length=6), AfterValidator
 
 class RobotState(Message):
     SCHEMA = "robot.state"
+    VERSION = 2
     t: Seconds
     seq: Seq
     joints: Joints  # rad
@@ -65,6 +72,12 @@ class RobotState(Message):
     gripper_command: Unit  # 0 open .. 1 closed
     object_detected: bool
     motion: Literal["idle", "path", "servo", "stopping", "waiting_gripper", "estop"] = "idle"
+    # The control authority the bridge applied when it took this state: the epoch of the mode
+    # announcement in force (0 before the first), so an observer labels each state with its mode.
+    epoch: Epoch = 0
+    # Where the commands aim now: a servo chunk's open-loop reference, otherwise the path setpoint
+    # (None before the first command). The recorder's action labels are increments of it.
+    commanded_tcp_pose: Pose | None = None
 
 
 class CameraImage(Message):
@@ -84,6 +97,7 @@ class CameraImage(Message):
 
 class Observation(Message):
     SCHEMA = "robot.obs"
+    VERSION = 2
     t: Seconds
     seq: Seq
     state: RobotState
@@ -216,14 +230,29 @@ class SkillSelection(Message):
 
     SCHEMA = "skills.selection"
     skill: Name | None
-    task: Literal["cpu", "ram"] | None
+    task: Task | None
     refused: bool
     reason: Annotated[str, Field(max_length=300)] = ""
     scores: dict[str, Finite] = Field(default_factory=dict)
 
 
+class SkillFailure(str, Enum):
+    """Why a skill run failed. The correctable ones hand control to the corrector."""
+
+    GRASP_FAILED = "grasp_failed"  # the grasp check found the fingers closed on nothing
+    DROPPED = "dropped"  # the drop monitor saw the part leave the fingers
+    MOTION_STOPPED = "motion_stopped"  # the bridge stopped the path (estop, watchdog, a stop command)
+    MOTION_REJECTED = "motion_rejected"  # the bridge refused the path or could not reach a setpoint
+    CANCELLED = "cancelled"  # the mode changed under the run (abort, another controller)
+
+
+CORRECTABLE_FAILURES = frozenset({SkillFailure.GRASP_FAILED, SkillFailure.DROPPED})
+SkillSegment = Literal["none", "pick", "lift", "place"]
+
+
 class SkillStatus(Message):
     SCHEMA = "skills.status"
+    VERSION = 2
     t: Seconds
     seq: Seq
     skill: Name
@@ -233,6 +262,8 @@ class SkillStatus(Message):
     waypoint_index: Annotated[int, Field(ge=-1)]
     total: Annotated[int, Field(ge=0)]
     reason: Annotated[str, Field(max_length=300)] = ""
+    failure: SkillFailure | None = None  # set when state is failed
+    segment: SkillSegment = "none"  # the path segment running (none: before the first, or a resume's check)
 
 
 # --- policies ----------------------------------------------------------------------------------
@@ -263,26 +294,74 @@ class Mode(str, Enum):
     ESTOP = "estop"
 
 
+# Who may command motion in each mode (the control authority); no entry: nobody.
+CONTROLLER_OF_MODE: dict[Mode, str] = {Mode.PLANNER: "planner", Mode.SKILL: "skills", Mode.CORRECTOR: "corrector",
+                                       Mode.E2E: "planner"}
+POLICY_ROLES: tuple[str, ...] = ("planner", "corrector")
+
+
+class OperatorVariation(Message):
+    """Per-episode settings of the scripted (privileged) operator, the fields of its ScriptedConfig an
+    episode overrides (None: the service's configured value). Learned policies ignore them."""
+
+    SCHEMA = "supervisor.operator_variation"
+    speed: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] | None = None
+    angular_speed: Annotated[float, Field(gt=0.0, le=5.0, allow_inf_nan=False)] | None = None
+    fine_angular_speed: Annotated[float, Field(gt=0.0, le=5.0, allow_inf_nan=False)] | None = None
+    wander_m: Annotated[float, Field(ge=0.0, le=0.1, allow_inf_nan=False)] | None = None
+    noise_m: Annotated[float, Field(ge=0.0, le=0.05, allow_inf_nan=False)] | None = None
+    noise_rad: Annotated[float, Field(ge=0.0, le=0.5, allow_inf_nan=False)] | None = None
+    kick_m: Annotated[float, Field(ge=0.0, le=0.05, allow_inf_nan=False)] | None = None
+    kick_rad: Annotated[float, Field(ge=0.0, le=0.5, allow_inf_nan=False)] | None = None
+    kick_probability: Unit | None = None
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+
+    def overrides(self) -> dict[str, float | int]:
+        return {k: v for k, v in self.model_dump().items() if v is not None}
+
+
+class EpisodeOptions(Message):
+    """What a run request may ask of one episode besides task, mode and seed."""
+
+    SCHEMA = "supervisor.episode_options"
+    # Placement split of a simulated episode (None: the supervisor's sim_split).
+    split: Split | None = None
+    # The language instruction (None: the task's default, INSTRUCTIONS).
+    instruction: Annotated[str, Field(min_length=1, max_length=300)] | None = None
+    # Simulation only: knock the part out of the fingers in the placement transport.
+    knock_out: Literal["placement"] | None = None
+    # Simulation only: the next grasp fails as the part leaves its seat, or every grasp does.
+    grasp_failure: Literal["next", "every"] | None = None
+    # End the episode at the planner's stop token (approach) or the corrector's (correction): all a
+    # planner or corrector dataset needs. The episode ends done, its report says why.
+    stop_after: Literal["approach", "correction"] | None = None
+    # The scripted operator's variation for this episode (demonstrations).
+    operator: OperatorVariation | None = None
+
+
 class ModeAnnouncement(Message):
     """Control authority: only ``controller`` may command motion, and only with this ``epoch``."""
 
     SCHEMA = "supervisor.mode"
+    VERSION = 2
     mode: Mode
     epoch: Epoch
     controller: Name | None = None
     episode_id: Annotated[str, Field(max_length=64)] = ""
-    task: Literal["cpu", "ram"] | None = None
+    task: Task | None = None
     instruction: Annotated[str, Field(max_length=300)] = ""  # the language instruction of the episode
     t: Seconds
+    operator: OperatorVariation | None = None  # the episode's scripted-operator variation, if any
 
 
 class ControlRequest(Message):
     SCHEMA = "supervisor.ctl_request"
+    VERSION = 2
     command: Literal["run", "abort", "estop", "reset", "status"]
-    task: Literal["cpu", "ram"] | None = None
+    task: Task | None = None
     mode: Literal["selfvla", "e2e"] = "selfvla"
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
-    options: dict[str, Any] = Field(default_factory=dict)
+    options: EpisodeOptions = EpisodeOptions()
 
 
 class TimelineEntry(Message):
@@ -293,10 +372,22 @@ class TimelineEntry(Message):
     note: Annotated[str, Field(max_length=300)] = ""
 
 
+class StopError(Message):
+    """Where the planner's stop token came against the true pre-grasp pose (simulation only)."""
+
+    SCHEMA = "supervisor.stop_error"
+    distance_mm: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+    horizontal_mm: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+    angle_deg: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
+    tolerance_mm: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]  # the task's horizontal tolerance
+    tolerance_deg: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] | None = None  # and its angle's
+
+
 class EpisodeReport(Message):
     SCHEMA = "supervisor.episode_report"
+    VERSION = 2
     episode_id: Name
-    task: Literal["cpu", "ram"]
+    task: Task
     mode: Literal["selfvla", "e2e"]
     planner: str
     corrector: str
@@ -308,6 +399,7 @@ class EpisodeReport(Message):
     ended_because: Annotated[str, Field(max_length=300)]
     timeline: list[TimelineEntry]
     corrector_attempts: Annotated[int, Field(ge=0)] = 0
+    stop_error: StopError | None = None  # simulation: the planner's stop pose error (None: no stop, a real cell)
 
 
 class ControlReply(Message):
@@ -347,7 +439,7 @@ class GroundTruth(Message):
     SCHEMA = "sim.truth"
     t: Seconds
     seq: Seq
-    task: Literal["cpu", "ram"]
+    task: Task
     flags: dict[str, bool]
     component_pose: Pose
     pregrasp_pose: Pose  # where the skill must start (the valid pre-grasp region's centre)
@@ -368,14 +460,14 @@ class SimReset(Message):
     """Put the simulated cell in a fresh episode: task, placement split and seed."""
 
     SCHEMA = "sim.reset"
-    task: Literal["cpu", "ram"]
-    split: Literal["paper8", "train", "test"] = "test"
+    task: Task
+    split: Split = "test"
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] = 0
 
 
 ALL_MESSAGES: tuple[type[Message], ...] = (
     RobotState, CameraImage, Observation, ServoChunk, PathWaypoint, PathCommand, GripperCommand,
     StopCommand, DropMonitorCommand, MotionProgress, DropEvent, CommandRejected, SkillInvoke,
-    SkillInvokeReply, SkillSelectRequest, SkillSelection, SkillStatus, StopTokenEvent, ModeAnnouncement, ControlRequest, TimelineEntry,
-    EpisodeReport, ControlReply, StatusQuery, ServiceStatus, GroundTruth, Perturbation, SimReset,
+    SkillInvokeReply, SkillSelectRequest, SkillSelection, SkillStatus, StopTokenEvent, OperatorVariation, EpisodeOptions, ModeAnnouncement, ControlRequest, TimelineEntry,
+    StopError, EpisodeReport, ControlReply, StatusQuery, ServiceStatus, GroundTruth, Perturbation, SimReset,
 )

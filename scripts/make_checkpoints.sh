@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Rebuild the shipped compact-VLA checkpoints (vla/checkpoints/*_10hz.pt) from scratch on a CPU machine,
-# with the settings and seeds that made them: record scripted demonstrations (random training
+# with the settings and seeds that made them: record scripted demonstrations through the live services
+# (selfvla record: the scripted operator as planner and corrector, the recorder a bus observer; random training
 # placements; the dataset build drops any that fall in the held-out cells), build the paper's datasets,
 # train each role. Resumable: rerun it and finished recordings are kept.
 # Usage: scripts/make_checkpoints.sh [WORKDIR]   (default .cache/checkpoints-work)
@@ -8,33 +9,35 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 W="${1:-.cache/checkpoints-work}"
 B=.venv/bin
+# Cells recording in parallel, one process each (the recordings are the same for any number).
+CELLS="${CELLS:-2}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 
 # approach-only demonstrations (all the planner dataset needs), DART-style noise 2 mm per step; the
 # *_kick ones add up to two 5 mm / 2 deg kicks within 2 cm of the goal, corrected by the operator
-$B/selfvla record --task ram --episodes 260 --placements random --noise-mm 2 --stop-after approach --seed 1 --out "$W/raw/ram_approach"
+$B/selfvla record --task ram --episodes 260 --placements random --noise-mm 2 --stop-after approach --seed 1 --out "$W/raw/ram_approach" --cells "$CELLS"
 KICKS="--kick-mm 5 --kick-deg 2 --kick-probability 0.3"
-$B/selfvla record --task cpu --episodes 300 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/cpu_kick"
-$B/selfvla record --task ram --episodes 200 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/ram_kick"
+$B/selfvla record --task cpu --episodes 300 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/cpu_kick" --cells "$CELLS"
+$B/selfvla record --task ram --episodes 200 --placements random --noise-mm 2 $KICKS --stop-after approach --seed 11 --out "$W/raw/ram_kick" --cells "$CELLS"
 # ...and yaw-heavy kicks (4 mm / 6 deg), so the last degrees are corrected too
 YAW_KICKS="--kick-mm 4 --kick-deg 6 --kick-probability 0.4"
-$B/selfvla record --task cpu --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/cpu_yawkick"
-$B/selfvla record --task ram --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/ram_yawkick"
+$B/selfvla record --task cpu --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/cpu_yawkick" --cells "$CELLS"
+$B/selfvla record --task ram --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/ram_yawkick" --cells "$CELLS"
 # ...and yaw noise with a slow final turn (6 deg/s in the last 2 cm), so a yaw error near the goal is
 # seen over several frames while it is corrected (3 mm / 8 deg kicks)
 FINE_YAW="--noise-mm 2 --noise-deg 0.5 --fine-deg-per-s 6 --kick-mm 3 --kick-deg 8 --kick-probability 0.5"
-$B/selfvla record --task ram --episodes 250 --placements random $FINE_YAW --stop-after approach --seed 51 --out "$W/raw/ram_fineyaw"
-$B/selfvla record --task cpu --episodes 150 --placements random $FINE_YAW --stop-after approach --seed 52 --out "$W/raw/cpu_fineyaw"
-$B/selfvla record --task ram --episodes 110 --placements random $FINE_YAW --stop-after approach --seed 53 --out "$W/raw/ram_fineyaw2"
+$B/selfvla record --task ram --episodes 250 --placements random $FINE_YAW --stop-after approach --seed 51 --out "$W/raw/ram_fineyaw" --cells "$CELLS"
+$B/selfvla record --task cpu --episodes 150 --placements random $FINE_YAW --stop-after approach --seed 52 --out "$W/raw/cpu_fineyaw" --cells "$CELLS"
+$B/selfvla record --task ram --episodes 110 --placements random $FINE_YAW --stop-after approach --seed 53 --out "$W/raw/ram_fineyaw2" --cells "$CELLS"
 # full demonstrations, half with an induced grasp failure and its correction
-$B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full"
-$B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full"
+$B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full" --cells "$CELLS"
+$B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full" --cells "$CELLS"
 # corrections: every episode fails, in turn at pick-up (the grasp fails as the part leaves its seat) and
 # in the transport (knocked out of the fingers onto the board), and ends at the corrector's stop token
 CORRECTIONS="--placements random --noise-mm 1 --failure-share 1 --failure-kind mixed --stop-after correction"
-$B/selfvla record --task ram --episodes 100 $CORRECTIONS --seed 201 --out "$W/raw/ram_corr"
-$B/selfvla record --task cpu --episodes 60 $CORRECTIONS --seed 201 --out "$W/raw/cpu_corr"
-$B/selfvla record --task cpu --episodes 30 $CORRECTIONS --seed 202 --out "$W/raw/cpu_corr2"
+$B/selfvla record --task ram --episodes 100 $CORRECTIONS --seed 201 --out "$W/raw/ram_corr" --cells "$CELLS"
+$B/selfvla record --task cpu --episodes 60 $CORRECTIONS --seed 201 --out "$W/raw/cpu_corr" --cells "$CELLS"
+$B/selfvla record --task cpu --episodes 30 $CORRECTIONS --seed 202 --out "$W/raw/cpu_corr2" --cells "$CELLS"
 
 $B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full \
     "$W"/raw/{ram,cpu}_fineyaw "$W"/raw/ram_fineyaw2 --kinds planner --hz 10 --out "$W/built"
@@ -56,7 +59,7 @@ $B/selfvla train --role corrector --hz 30 --data "$W/built/corrector_30hz" --ste
 $B/selfvla train --role e2e --hz 30 --data "$W/built/e2e_30hz" --steps 1200 --threads 1 --seed 0 --out vla/checkpoints/e2e_30hz.pt
 
 # the paper's out-of-distribution finding: a planner trained on the 8 fixed placements only
-$B/selfvla record --task cpu --episodes 80 --placements paper8 --noise-mm 2 $KICKS --stop-after approach --seed 41 --out "$W/raw/cpu_paper8"
-$B/selfvla record --task ram --episodes 80 --placements paper8 --noise-mm 2 $KICKS --stop-after approach --seed 41 --out "$W/raw/ram_paper8"
+$B/selfvla record --task cpu --episodes 80 --placements paper8 --noise-mm 2 $KICKS --stop-after approach --seed 41 --out "$W/raw/cpu_paper8" --cells "$CELLS"
+$B/selfvla record --task ram --episodes 80 --placements paper8 --noise-mm 2 $KICKS --stop-after approach --seed 41 --out "$W/raw/ram_paper8" --cells "$CELLS"
 $B/selfvla dataset build --raw "$W"/raw/{cpu,ram}_paper8 --kinds planner --hz 10 --out "$W/built_paper8"
 $B/selfvla train --role planner --hz 10 --data "$W/built_paper8/planner_10hz" --steps 2000 --threads 1 --seed 0 --image-size 96 --out vla/checkpoints/planner_paper8_10hz.pt

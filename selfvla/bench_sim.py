@@ -1,141 +1,246 @@
-"""``selfvla bench sim``: how fast the simulated cell runs with its cameras, and how quickly the drop
-monitor reports a slip. Both drive the bridge core (executor, IK, physics) through the scripted
-reference skill; they print numbers and are not timed tests."""
+"""``selfvla bench sim``: how fast the live cell runs with its cameras, and how quickly its drop monitor
+reports a part knocked out of the gripper. Both run SELF-VLA episodes (scripted planner and corrector)
+on every service of a cell in this process (:func:`selfvla.local_cell.local_cell`, one in-process Zenoh
+session) and measure only what reaches a tool on the bus. They print numbers; they are not timed tests.
+
+* :func:`speed`: one CPU episode in ``fast`` pacing. Real-time factor = robot seconds (the episode
+  report's ``duration_s``, counted by the supervisor from the simulation reset, so it includes the
+  reset's 0.3 s settle, which the bridge steps while it answers the reset, before the wall clock starts)
+  / wall seconds (from the supervisor's reply to the run request to the arrival of the episode report
+  on ``supervisor/status``). Camera rate: observations that arrived on ``robot/obs`` in that window per
+  robot second (the bridge renders only while someone subscribes: the policies and this tool do).
+* :func:`drop_latency`: episodes with ``{"knock_out": "placement"}`` (the bridge knocks the part out of
+  the fingers in the transport to the tray), RAM and CPU in turn, each aborted once its drop event is in.
+  The knock-out itself is not on the bus; what is: the drop event (``robot/events/drop``, stamped with
+  the robot time of the monitor tick that fired), the robot state (``robot/state``, 100 Hz, TCP pose) and
+  the ground truth (``sim/truth``, component pose and ``component_held``). For these episodes the truth
+  is published every physics step (``robot_bridge.truth_hz`` set to the physics rate; 10 Hz by default,
+  too coarse for a latency of a few monitor periods). On the robot clock:
+
+  - ``slip_to_event_ms``: from the slip, the first physics step at which the component sits
+    ``SLIP_MM`` away, in the TCP frame (TCP pose interpolated between the 100 Hz states), from where it
+    sat ``SLIP_WINDOW_S`` earlier (a held part creeps far slower; the knock-out's poke moves it at up
+    to 0.5 m/s, so this is the knock-out moment to within a few ms), to the drop event;
+  - ``release_to_event_ms``: from the first step at which the truth's ``component_held`` (both pads on
+    the part) turns false, to the drop event: the part is out of the fingers, the monitor now waits for
+    the fingers to close past its width threshold and for its next tick.
+
+  ``monitor_period_ms``: wall-clock period of the 50 Hz monitor in ``realtime`` pacing, from one RAM
+  knock-out episode: the monitor runs in the same control step as every second robot-state publication
+  (state every 5 steps, monitor every 10, one step counter), and the drop event's robot time says
+  which ones; the period is the spacing of those states' arrivals at this tool, up to the drop.
+"""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 from tqdm import tqdm
 
-from schemas.messages import Mode, ModeAnnouncement, PathCommand, PathWaypoint
-from services.robot_bridge.core import BridgeCore, CoreConfig
-from services.robot_bridge.motion import MotionLimits
-from services.robot_bridge.service import reset_sim
+from geometry import pose as P
+from schemas import codec
+from schemas.messages import (
+    ControlReply,
+    ControlRequest,
+    DropEvent,
+    EpisodeReport,
+    GroundTruth,
+    Observation,
+    RobotState,
+)
+from selfvla.bus_client import query
+from selfvla.ctl import start_episode, wait_for_report
+from selfvla.local_cell import LocalCell, local_cell
+from services.common.config import CellConfig, load_config
+from services.robot_bridge.service import BridgeConfig
+
+SLIP_MM = 0.5  # the component has slipped once it moved this far relative to the TCP ...
+SLIP_WINDOW_S = 0.02  # ... within this long (one monitor period)
+SLIP_SEARCH_S = 0.3  # the slip is looked for this far back from the drop event (robot time)
+EPISODE_TIMEOUT_S = 900.0  # wall seconds an episode (or a knock-out) may take
+KNOCK_OUT = {"knock_out": "placement"}
 
 
-def _core(task: str, seed: int, obs_hz: float):
-    from services.robot_bridge.sim.cell import SimCell
-    from services.robot_bridge.sim.config import SimConfig
-
-    sim = SimCell(SimConfig())
-    reset_sim(sim, task, "test", seed)
-    core = BridgeCore(CoreConfig(obs_hz=obs_hz), sim, MotionLimits())
-    core.update_mode(ModeAnnouncement(mode=Mode.SKILL, epoch=1, controller="skills", t=0.0))
-    return sim, core
+def bench_cell(pacing: str, **bridge) -> CellConfig:
+    """The built-in cell (scripted planner and corrector) with the bridge's pacing and extra settings."""
+    return load_config(None).with_overrides({"services": {"robot_bridge": {"pacing": pacing, **bridge}}})
 
 
-def _reference_path(sim, until: int | None = None) -> PathCommand:
-    """Approach the pre-grasp pose, then the task's reference skill (up to waypoint ``until``)."""
-    start = sim.pregrasp_pose()
-    skill = sim.task.reference_skill(sim.placement)
-    waypoints = [PathWaypoint(pose=list(map(float, start)), speed=0.25, accel=1.0, blend=0.0)]
-    for w in skill.as_dicts()[:until]:
-        waypoints.append(PathWaypoint(pose=list(map(float, w["pose"])), speed=w["speed"], accel=w["accel"],
-                                      blend=w["blend"], gripper=w["gripper"]))
-    return PathCommand(source="skills", epoch=1, path_id="bench", waypoints=waypoints)
+class _Tap:
+    """Wall-clock arrival of every message on some keys. A measuring tool, not a service: its callbacks
+    only stamp and append (decoding comes later), so the stamps are arrival times."""
+
+    def __init__(self, session, keys: dict[str, str]):
+        self.arrivals: list[tuple[str, float, bytes]] = []
+        self._subs = [session.declare_subscriber(key, self._stamp(name)) for key, name in keys.items()]
+
+    def _stamp(self, name: str):
+        def on_sample(sample) -> None:
+            self.arrivals.append((name, time.perf_counter(), sample.payload.to_bytes()))
+        return on_sample
+
+    def clear(self) -> None:
+        self.arrivals = []
+
+    def of(self, name: str, since: float = -np.inf, until: float = np.inf) -> list[tuple[float, bytes]]:
+        return [(t, b) for n, t, b in list(self.arrivals) if n == name and since <= t <= until]
+
+    def first(self, name: str, timeout_s: float) -> tuple[float, bytes] | None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            found = self.of(name)
+            if found:
+                return found[0]
+            time.sleep(0.01)
+        return None
+
+    def close(self) -> None:
+        for sub in self._subs:
+            sub.undeclare()
 
 
-def _run_path(core: BridgeCore, on_step=None, max_steps: int = 100_000) -> None:
-    for _ in range(max_steps):
-        out = core.step()
-        if on_step is not None:
-            on_step(out)
-        if any(p.state != "running" for p in out.progress):
-            return
+@contextmanager
+def _cell(config: CellConfig, keys: dict[str, str]) -> Iterator[tuple[LocalCell, _Tap]]:
+    """The cell's services running, and a tap on ``keys`` (tap name -> attribute of ``cell.keys``)."""
+    with local_cell(config) as running:
+        tap = _Tap(running.session, {getattr(config.keys, attr): name for name, attr in keys.items()})
+        try:
+            yield running, tap
+        finally:
+            tap.close()
 
 
-def speed(size: int = 128, policy_hz: float = 10.0) -> dict:
-    """Real-time factor in fast pacing over a whole CPU reference skill, both cameras rendered at the
-    policy rate the way the bridge renders them (captured on the simulation thread, rasterised on the
-    render thread). ``render_blocked_s``: time the simulation thread spent capturing scenes or waiting
-    for the render thread."""
-    sim, core = _core("cpu", 0, policy_hz)
-    blocked_s, frames = 0.0, 0
-
-    def render(out):
-        nonlocal blocked_s, frames
-        r0 = time.perf_counter()
-        if out.obs_due:
-            sim.render_async(None, size, size)
-        frames += len(sim.rendered())
-        blocked_s += time.perf_counter() - r0
-
-    sim.render_async(None, size, size)  # start the render thread (its GL context) before the clock
-    sim.rendered(wait=True)
-    core.path(_reference_path(sim))
-    t_sim, t0 = sim.time, time.perf_counter()
-    _run_path(core, render)
-    frames += len(sim.rendered(wait=True))
-    wall, simulated = time.perf_counter() - t0, sim.time - t_sim
-    sim.close()
-    return {"sim_s": round(simulated, 2), "wall_s": round(wall, 2), "realtime_factor": round(simulated / wall, 2),
-            "render_blocked_s": round(blocked_s, 2), "frames": frames, "cameras": 2, "image": f"{size}x{size}",
-            "policy_hz": policy_hz, "target_realtime_factor": 5.0}
+def _start(running: LocalCell, task: str, seed: int, options: dict) -> tuple[str, float]:
+    reply = start_episode(running.session, running.cell, task, "selfvla", seed, options, wait_ready_s=60)
+    if not reply.ok:
+        raise RuntimeError(f"the supervisor refused the episode: {reply.message}")
+    return reply.episode_id, time.perf_counter()
 
 
-SLIP_MM = 0.5  # the component has slipped once it moved this far relative to the TCP
+# --- real-time factor ----------------------------------------------------------------------------
+
+
+def speed(task: str = "cpu", seed: int = 0) -> dict:
+    """Real-time factor and camera rate of one SELF-VLA episode in fast pacing (see the module doc)."""
+    config = bench_cell("fast")
+    bridge = config.section("robot_bridge", BridgeConfig)
+    with _cell(config, {"obs": "robot_obs", "report": "supervisor_status"}) as (running, tap):
+        episode_id, wall0 = _start(running, task, seed, {})
+        report = wait_for_report(running.session, config, episode_id, EPISODE_TIMEOUT_S)
+        wall1 = next((t for t, b in tap.of("report", since=wall0)
+                      if codec.decode(b, EpisodeReport).episode_id == episode_id), time.perf_counter())
+        frames = tap.of("obs", since=wall0, until=wall1)
+    wall, robot = wall1 - wall0, report.duration_s
+    images = sorted({f"{i.camera} {i.width}x{i.height}" for i in codec.decode(frames[0][1], Observation).images}) \
+        if frames else []
+    return {"task": task, "seed": seed, "final_success": report.final_success, "robot_s": round(robot, 2),
+            "wall_s": round(wall, 2), "realtime_factor": round(robot / wall, 2),
+            "observations": len(frames), "observations_per_robot_s": round(len(frames) / robot, 2),
+            "obs_hz_configured": bridge.core.obs_hz, "images": images, "target_realtime_factor": 5.0}
+
+
+# --- drop monitor --------------------------------------------------------------------------------
 
 
 def drop_latency(trials: int = 8) -> dict:
-    """Sim time from the slip (ground truth: the component moved SLIP_MM relative to the fingers) to the
-    drop event, RAM module and CPU in turn, then the wall-clock period of the 50 Hz monitor with the
-    bridge paced in real time."""
-    latencies = []
-    for trial in tqdm(range(trials), desc="drop latency", unit="trial", leave=False):
-        sim, core = _extracted(("ram", "cpu")[trial % 2], trial)
-        grip = _component_in_tcp(sim)
-        core.monitor.arm(sim.gripper_width())
-        sim.knock_out()
-        slip_t = None
-        for _ in range(int(2.0 / core.config.dt)):
-            out = core.step()
-            if slip_t is None and np.linalg.norm(_component_in_tcp(sim) - grip) * 1e3 > SLIP_MM:
-                slip_t = sim.time
-            if out.drop is not None:
-                latencies.append((out.drop.t - (slip_t if slip_t is not None else out.drop.t)) * 1e3)
-                break
-        sim.close()
-    lat = np.array(latencies or [np.nan])
-    return {"trials": trials, "detected": len(latencies),
-            "slip_to_event_ms": {"p50": _r(np.nanpercentile(lat, 50)), "p99": _r(np.nanpercentile(lat, 99)),
-                                 "max": _r(np.nanmax(lat))},
+    """Slip -> drop event and release -> drop event on the robot clock over ``trials`` knock-out
+    episodes (RAM and CPU in turn), and the monitor's wall-clock period (see the module doc)."""
+    dt = bench_cell("fast").section("robot_bridge", BridgeConfig).core.dt
+    config = bench_cell("fast", truth_hz=1.0 / dt)
+    slips, releases, drops = [], [], 0
+    with _cell(config, {"truth": "sim_truth", "state": "robot_state", "drop": "event_drop"}) as (running, tap):
+        for trial in tqdm(range(trials), desc="drop latency", unit="episode", leave=False):
+            tap.clear()
+            drop = _knocked_out(running, tap, ("ram", "cpu")[trial % 2], trial)
+            if drop is None:
+                continue
+            drops += 1
+            slip, release = _slip_and_release(tap, drop)
+            if slip is not None:
+                slips.append((drop.t - slip) * 1e3)
+            if release is not None:
+                releases.append((drop.t - release) * 1e3)
+    return {"trials": trials, "drop_events": drops, "slip_mm": SLIP_MM, "slip_window_ms": SLIP_WINDOW_S * 1e3,
+            "slip_to_event_ms": _stats(slips), "release_to_event_ms": _stats(releases),
             "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
 
 
-def _extracted(task: str, seed: int):
-    """The component extracted and lifted by the task's reference skill, held in the gripper."""
-    sim, core = _core(task, seed, 30.0)
-    place_start = sim.task.reference_skill(sim.placement).place_start
-    core.path(_reference_path(sim, until=place_start))
-    _run_path(core)
-    return sim, core
+def _knocked_out(running: LocalCell, tap: _Tap, task: str, seed: int) -> DropEvent | None:
+    """Run a knock-out episode up to its drop event, then abort it (the recovery is not measured)."""
+    episode_id, _ = _start(running, task, seed, KNOCK_OUT)
+    found = tap.first("drop", EPISODE_TIMEOUT_S)
+    query(running.session, running.cell.keys.supervisor_ctl, ControlRequest(command="abort"), ControlReply, 5.0)
+    wait_for_report(running.session, running.cell, episode_id, 120.0)
+    return None if found is None else codec.decode(found[1], DropEvent)
 
 
-def _component_in_tcp(sim) -> np.ndarray:
-    """The component's position in the TCP frame (3,)."""
-    from geometry import pose as P
+def _since_reset(samples: list, t_of) -> list:
+    """The samples of the current robot clock: the last run whose time only grows (a reset restarts it)."""
+    start = 0
+    for i in range(1, len(samples)):
+        if t_of(samples[i]) < t_of(samples[i - 1]):
+            start = i
+    return samples[start:]
 
-    return P.relative(sim.tcp_pose(), np.asarray(sim.truth()["component_pose"]))[:3]
+
+def _slip_and_release(tap: _Tap, drop: DropEvent) -> tuple[float | None, float | None]:
+    """Robot times of the slip and of the release before ``drop`` (None where not found)."""
+    truths = _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")], lambda m: m.t)
+    states = _since_reset([codec.decode(b, RobotState) for _, b in tap.of("state")], lambda m: m.t)
+    truths = [m for m in truths if drop.t - SLIP_SEARCH_S - SLIP_WINDOW_S <= m.t <= drop.t]
+    if not truths or not states:
+        return None, None
+    state_t = np.array([s.t for s in states])
+    times, in_tcp, held = [], [], []
+    for m in truths:
+        k = int(np.searchsorted(state_t, m.t))
+        if k == 0 or k == len(states):
+            continue  # no state on both sides of this step
+        a, b = states[k - 1], states[k]
+        tcp = P.interpolate(np.asarray(a.tcp_pose), np.asarray(b.tcp_pose), (m.t - a.t) / (b.t - a.t))
+        times.append(m.t)
+        in_tcp.append(P.relative(tcp, np.asarray(m.component_pose))[:3])
+        held.append(m.flags.get("component_held", False))
+    times, in_tcp = np.array(times), np.array(in_tcp)
+    slip = release = None
+    for i, t in enumerate(times):
+        j = int(np.searchsorted(times, t - SLIP_WINDOW_S + 1e-6, side="right")) - 1  # one window back
+        if slip is None and j >= 0 and held[j] and np.linalg.norm(in_tcp[i] - in_tcp[j]) * 1e3 > SLIP_MM:
+            slip = t
+        if release is None and i > 0 and held[i - 1] and not held[i]:
+            release = t
+    return slip, release
 
 
-def _monitor_period(seconds: float = 3.0) -> dict:
-    """Wall-clock period of the drop monitor with the bridge core paced in real time, monitor armed."""
-    sim, core = _extracted("ram", 0)
-    core.monitor.arm(sim.gripper_width())
-    ticks, t0 = [], time.perf_counter()
-    for i in range(int(seconds / core.config.dt)):
-        core.step()
-        if core.monitor_ticked:
-            ticks.append(time.perf_counter())
-        spare = t0 + (i + 1) * core.config.dt - time.perf_counter()
-        if spare > 0:
-            time.sleep(spare)
-    sim.close()
-    periods = np.diff(ticks) * 1e3
-    return {"mean": _r(periods.mean()), "std": _r(periods.std()), "p99": _r(np.percentile(periods, 99)),
-            "configured": _r(core.monitor_period_s * 1e3)}
+def _monitor_period() -> dict:
+    """Wall-clock period of the drop monitor in realtime pacing, from one RAM knock-out episode."""
+    config = bench_cell("realtime")
+    core = config.section("robot_bridge", BridgeConfig).core
+    monitor_s = max(1, round(1.0 / (core.drop_monitor_hz * core.dt))) * core.dt
+    with _cell(config, {"state": "robot_state", "drop": "event_drop"}) as (running, tap):
+        drop = _knocked_out(running, tap, "ram", 0)
+        arrivals = tap.of("state")
+    if drop is None:
+        return {"episodes": 1, "detected": 0}
+    states = _since_reset([(wall, codec.decode(b, RobotState).t) for wall, b in arrivals], lambda s: s[1])
+    ticks = [(wall, t) for wall, t in states if t <= drop.t + 1e-9
+             and abs((drop.t - t) / monitor_s - round((drop.t - t) / monitor_s)) < 0.25 * core.dt / monitor_s]
+    wall = np.diff([w for w, _ in ticks]) * 1e3
+    robot = np.diff([t for _, t in ticks]) * 1e3
+    if wall.size == 0:
+        return {"episodes": 1, "ticks": len(ticks)}
+    return {"ticks": len(ticks), "mean": _r(wall.mean()), "std": _r(wall.std()), "p99": _r(np.percentile(wall, 99)),
+            "max": _r(wall.max()), "robot_clock_mean": _r(robot.mean()), "configured": _r(monitor_s * 1e3)}
+
+
+def _stats(samples: list[float]) -> dict:
+    if not samples:
+        return {"n": 0}
+    x = np.asarray(samples)
+    return {"n": int(x.size), "p50": _r(np.percentile(x, 50)), "p99": _r(np.percentile(x, 99)), "max": _r(x.max())}
 
 
 def _r(x) -> float:

@@ -54,10 +54,11 @@ def _cmd_bench(args) -> int:
 
         result = {"speed": bench_sim.speed(), "drop_monitor": bench_sim.drop_latency()}
     elif args.what == "policy":
-        from vla.compact.probe import approach_probe
+        from selfvla.bench_policy import approach_probe
 
         result = approach_probe(args.checkpoint, args.task, args.trials, args.seed, args.split,
-                                stop_probability=args.stop_probability, execute_steps=args.execute_steps)
+                                stop_probability=args.stop_probability, execute_steps=args.execute_steps,
+                                cells=args.cells)
     elif args.what == "loop":
         from selfvla.bench_loop import bench_loop
 
@@ -109,16 +110,15 @@ def _cmd_sim_snapshot(args) -> int:
 
 
 def _cmd_record(args) -> int:
-    from vla.data.cli import record
-    from vla.data.recorder import RecordConfig
+    from selfvla.record import RecordConfig, record
 
     fine_angular_speed = None if args.fine_deg_per_s is None else math.radians(args.fine_deg_per_s)
     config = RecordConfig(noise_m=args.noise_mm / 1000.0, noise_rad=math.radians(args.noise_deg),
                           fine_angular_speed=fine_angular_speed, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
                           kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability,
-                          takeover_checkpoint=args.takeover, takeover_after_s=tuple(args.takeover_after_s),
                           failure_kind=args.failure_kind)
-    print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config)))
+    print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config,
+                            cell_config=args.config, attach=args.attach, cells=args.cells)))
     return 0
 
 
@@ -167,6 +167,10 @@ def _add_data_commands(sub) -> None:
     rec.add_argument("--takeover-after-s", type=float, nargs=2, default=(2.0, 12.0), metavar=("MIN", "MAX"),
                      help="range of the takeover time when the learned planner has not stopped (s)")
     rec.add_argument("--resume", action="store_true", help="continue an interrupted run (also the default)")
+    rec.add_argument("--config", help="cell config the in-process cell is made from (default: the built-in one)")
+    rec.add_argument("--attach", metavar="CELL_CONFIG",
+                     help="record from a running cell (its config) instead of bringing one up in this process")
+    rec.add_argument("--cells", type=int, default=1, help="record on N independent in-process cells, one process each")
     rec.set_defaults(fn=_cmd_record)
     ds = sub.add_parser("dataset", help="build and export datasets").add_subparsers(dest="dataset_cmd", required=True)
     b = ds.add_parser("build", help="planner / corrector / e2e datasets at 30 and 10 Hz from recordings")
@@ -230,6 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--mode", choices=["selfvla", "e2e"], default="selfvla")
     ev.add_argument("--trials", type=int, default=20)
     ev.add_argument("--seed", type=int, default=0, help="draws the trials' placement seeds")
+    ev.add_argument("--cells", type=int, default=1,
+                    help="run N independent cells (one supervisord process group each) and deal the trials out")
     _policy_arguments(ev)
     ev.add_argument("--json", action="store_true")
     ev.set_defaults(fn=_cmd_eval)
@@ -260,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--execute-steps", type=int, default=None,
                        help="`bench policy`: steps of each chunk run before the next inference (default: the whole chunk)")
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop`")
+    bench.add_argument("--cells", type=int, default=1, help="`bench policy`: in-process cells in parallel")
     bench.add_argument("--json", action="store_true")
     bench.set_defaults(fn=_cmd_bench)
     skills = sub.add_parser("skills", help="the skill library").add_subparsers(dest="skills_cmd", required=True)

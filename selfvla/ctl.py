@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from schemas.messages import ControlReply, ControlRequest, EpisodeReport
+from schemas.messages import EpisodeOptions, ControlReply, ControlRequest, EpisodeReport
 from selfvla.bus_client import CellUnreachable, cell_status, query, tool_session
 from services.common.config import load_config
 
@@ -84,9 +84,18 @@ def wait_for_report(session, cell, episode_id: str, timeout_s: float) -> Episode
 
 
 def start_episode(session, cell, task: str, mode: str = "selfvla", seed: int | None = None,
-                  options: dict | None = None) -> ControlReply:
+                  options: EpisodeOptions | dict | None = None, wait_ready_s: float = 0.0) -> ControlReply:
+    """Ask the supervisor to run an episode. With ``wait_ready_s``, a refusal that passes by itself
+    (services that have not declared their liveliness yet, an arm still stopping from the episode
+    before) is asked again until then."""
     request = ControlRequest(command="run", task=task, mode=mode, seed=seed, options=options or {})
-    return query(session, cell.keys.supervisor_ctl, request, ControlReply, 15.0)
+    deadline = time.monotonic() + wait_ready_s
+    while True:
+        reply = query(session, cell.keys.supervisor_ctl, request, ControlReply, 15.0)
+        transient = reply.message.startswith("services not alive") or "arm is moving" in reply.message
+        if reply.ok or not transient or time.monotonic() > deadline:
+            return reply
+        time.sleep(0.1)
 
 
 def _run_episode(session, cell, args) -> int:

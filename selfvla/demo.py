@@ -9,6 +9,7 @@ import json
 from collections.abc import Iterator
 
 from schemas.errors import ConfigError
+from schemas.messages import EpisodeOptions
 from selfvla.bus_client import tool_session
 from selfvla.ctl import print_report, report_json, start_episode, wait_for_report
 from selfvla.procman import CellProcesses
@@ -47,16 +48,24 @@ def cell_overrides(args) -> dict:
 
 
 @contextlib.contextmanager
-def running_cell(args, quiet: bool) -> Iterator:
-    """The simulated cell under supervisord with the policies ``args`` asks for; yields (session, cell)."""
+def running_cell(args, quiet: bool, index: int = 0) -> Iterator:
+    """The simulated cell under supervisord with the policies ``args`` asks for; yields (session, cell).
+    ``index`` > 0: another cell beside the first, with its own cell id, endpoint and run directory."""
     base = args.config or default_config_path("sim")
-    procs = CellProcesses.for_profile("sim")
-    config = write_derived_config(base, cell_overrides(args), procs.run_dir / "demo-cell.yaml")
-    procs = CellProcesses.for_profile("sim", str(config))
+    overrides = cell_overrides(args)
+    run_dir = None
+    if index:
+        endpoint = load_config(base).zenoh.endpoint
+        host, port = endpoint.rsplit(":", 1)
+        overrides.update(cell=f"cell{index}", zenoh={"endpoint": f"{host}:{int(port) + index}"})
+        run_dir = str(CellProcesses.for_profile("sim").run_dir / f"cell{index}")
+    procs = CellProcesses.for_profile("sim", run_dir=run_dir)
+    config = write_derived_config(base, overrides, procs.run_dir / "demo-cell.yaml")
+    procs = CellProcesses.for_profile("sim", str(config), run_dir=run_dir)
     if not quiet:
         print(f"bringing the cell up ({args.planner} policies at {args.hz} Hz, {args.pacing} pacing) ...")
-    procs.up()
     try:
+        procs.up()
         cell = load_config(config)
         with tool_session(cell) as session:
             yield session, cell
@@ -64,9 +73,9 @@ def running_cell(args, quiet: bool) -> Iterator:
         procs.down()
 
 
-def episode_options(args) -> dict:
+def episode_options(args) -> EpisodeOptions:
     """The supervisor's episode options from `demo`'s and `eval`'s arguments."""
-    return {"knock_out": "placement"} if args.knock_out else {}
+    return EpisodeOptions(split=args.split, knock_out="placement" if args.knock_out else None)
 
 
 def run_demo(args) -> int:

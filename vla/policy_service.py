@@ -7,11 +7,16 @@ bridge, stamped with the current epoch; the stop token is published on ``<role>/
 
 from __future__ import annotations
 
+import time
+from collections import deque
 from typing import Any, Literal
+
+import numpy as np
 
 from pydantic import Field
 
-from schemas.messages import GroundTruth, Mode, ModeAnnouncement, Observation, ServoChunk, StopTokenEvent
+from schemas.messages import (GroundTruth, Mode, ModeAnnouncement, Observation, OperatorVariation, ServoChunk,
+                              StopTokenEvent)
 from schemas.errors import ConfigError
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
@@ -35,11 +40,13 @@ class PolicyServiceConfig(Frozen):
     scripted: dict[str, Any] = Field(default_factory=dict)
 
 
-def make_backend(role: str, config: PolicyServiceConfig):
+def make_backend(role: str, config: PolicyServiceConfig, operator: OperatorVariation | None = None):
+    """The role's backend; ``operator``: an episode's variation of the scripted operator (others ignore it)."""
     if config.backend == "scripted":
         from vla.backends.scripted import ScriptedConfig, ScriptedCorrector, ScriptedPlanner
 
-        cfg = ScriptedConfig(step_dt=1.0 / config.runtime.rate_hz, **config.scripted)
+        settings = {**config.scripted, **(operator.overrides() if operator is not None else {})}
+        cfg = ScriptedConfig(step_dt=1.0 / config.runtime.rate_hz, **settings)
         return ScriptedCorrector(cfg) if role == "corrector" else ScriptedPlanner(cfg)
     if config.backend == "torch":
         return _torch_backend(config.checkpoint, role, config)
@@ -72,9 +79,12 @@ class PolicyService(Service):
         e2e = make_e2e_backend(self.role, self.config)
         self._e2e_runner = ChunkRunner(e2e, self.config.runtime) if e2e is not None else None
         self.mode: ModeAnnouncement | None = None
+        self._truth: GroundTruth | None = None
+        self._varied_episode = ""  # the episode whose operator variation the scripted backend runs
         self._obs: Observation | None = None
         self._answered_seq = -1
         self.chunks_sent = 0
+        self._infer_ms: deque[float] = deque(maxlen=2000)  # the latest inferences, observation in to decision out
         self.subscribe(self.keys.supervisor_mode, ModeAnnouncement, handler=self._on_mode)
         if self.backend.needs_truth:
             self.subscribe(self.keys.sim_truth, GroundTruth, handler=self._on_truth, capacity=4)
@@ -88,6 +98,7 @@ class PolicyService(Service):
             return
         self.mode = mode
         if self.in_control:
+            self._vary_operator(mode)
             e2e = mode.mode is Mode.E2E and self._e2e_runner is not None
             self.runner = self._e2e_runner if e2e else self._role_runner
             self.runner.start(mode.task or "", mode.instruction, self._obs.t if self._obs else 0.0)
@@ -104,7 +115,19 @@ class PolicyService(Service):
     def _on_obs(self, _key: str, obs: Observation) -> None:
         self._obs = obs
 
+    def _vary_operator(self, mode: ModeAnnouncement) -> None:
+        """A new episode with an operator variation: the scripted backend is made anew with it (its
+        random draws seeded by the variation), so an episode's demonstration depends on its options only."""
+        if mode.operator is None or self.config.backend != "scripted" or mode.episode_id == self._varied_episode:
+            return
+        self._varied_episode = mode.episode_id
+        self.backend = make_backend(self.role, self.config, mode.operator)
+        if self._truth is not None:
+            self.backend.observe_truth(self._truth)
+        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime)
+
     def _on_truth(self, _key: str, truth: GroundTruth) -> None:
+        self._truth = truth
         self.backend.observe_truth(truth)
 
     def tick(self, now: float) -> None:
@@ -112,7 +135,9 @@ class PolicyService(Service):
         if not self.in_control or obs is None or obs.seq == self._answered_seq or not self.runner.due(obs):
             return
         self._answered_seq = obs.seq
+        start = time.perf_counter()
         decision = self.runner.act(obs)
+        self._infer_ms.append((time.perf_counter() - start) * 1000.0)
         epoch = self.mode.epoch
         if decision.steps is not None:
             self.publish(self.keys.cmd_servo, ServoChunk(
@@ -127,4 +152,12 @@ class PolicyService(Service):
         return {"role": self.role, "backend": self.config.backend, "in_control": self.in_control,
                 "checkpoint": self.config.checkpoint, "e2e_checkpoint": self.config.e2e_checkpoint,
                 "chunks_sent": self.chunks_sent, "clamped_steps": self.runner.clamped_steps, "stopped": self.runner.stopped,
-                "mode": self.mode.mode.value if self.mode else None}
+                "mode": self.mode.mode.value if self.mode else None, "inference_ms": _percentiles(self._infer_ms)}
+
+
+def _percentiles(values) -> dict[str, float] | None:
+    if not values:
+        return None
+    x = np.asarray(values, dtype=float)
+    return {"n": int(len(x)), "p50": round(float(np.percentile(x, 50)), 3),
+            "p90": round(float(np.percentile(x, 90)), 3), "max": round(float(x.max()), 3)}

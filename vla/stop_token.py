@@ -1,4 +1,4 @@
-"""Stop-token decoding for action chunks (DESIGN.md section 5, the paper's g_stop = 255).
+"""Stop-token decoding for action chunks (docs/architecture.md, "One stop token"; the paper's g_stop = 255).
 
 A policy says "I am there" through the gripper dimension: a value no gripper command takes. A
 regression head will not output exactly 255, so any value at or above a threshold near it decodes as

@@ -57,6 +57,13 @@ class CellConfig(Frozen):
         except ValidationError as exc:
             raise ConfigError(f"config section services.{name}: {exc}") from None
 
+    def with_overrides(self, overrides: dict[str, Any]) -> "CellConfig":
+        """This config with ``overrides`` merged in (nested mappings merge), validated."""
+        try:
+            return CellConfig.model_validate(_merge(self.model_dump(), overrides))
+        except ValidationError as exc:
+            raise ConfigError(f"config overrides {overrides}: {exc}") from None
+
     def resolve(self, relative: str) -> Path:
         path = Path(relative)
         return path if path.is_absolute() else (Path(self.base_dir) / path).resolve()

@@ -308,7 +308,9 @@ class BridgeCore:
             gripper_width=float(np.clip(r.gripper_width(), 0.0, 0.2)),
             gripper_command=float(np.clip(r.gripper_command(), 0.0, 1.0)),
             object_detected=bool(r.object_detected()),
-            motion="estop" if self.authority.estop_latched else self.executor.state.value)
+            motion="estop" if self.authority.estop_latched else self.executor.state.value,
+            epoch=max(self.authority.epoch, 0),
+            commanded_tcp_pose=None if (cmd := self.executor.commanded_pose()) is None else cmd.tolist())
 
     @property
     def monitor_period_s(self) -> float:

@@ -2,7 +2,7 @@
 observations, drop events and motion progress out. The motion executor, drop monitor and watchdog
 run in :class:`~services.robot_bridge.core.BridgeCore`, next to the robot.
 
-Pacing (DESIGN.md section 6): ``realtime`` keeps the robot clock on the wall clock; ``fast`` runs the
+Pacing (docs/architecture.md, "Pacing"): ``realtime`` keeps the robot clock on the wall clock; ``fast`` runs the
 simulation as fast as the machine allows but, while a policy holds authority, waits at each
 observation for that policy's answer, so evaluation runs faster than real time through the same
 processes.
@@ -13,32 +13,19 @@ from __future__ import annotations
 import time
 from typing import Any, Literal
 
-import cv2
-import numpy as np
 from pydantic import Field
 
 from schemas import codec
 from schemas.errors import ConfigError
-from schemas.messages import (CameraImage, ControlReply, DropMonitorCommand, GripperCommand, GroundTruth,
-                              ModeAnnouncement, Observation, PathCommand, Perturbation, ServoChunk, SimReset,
-                              StopCommand, CommandRejected)
+from schemas.messages import (POLICY_ROLES, CommandRejected, ControlReply, DropMonitorCommand, GripperCommand, ModeAnnouncement,
+                              Observation, PathCommand, Perturbation, ServoChunk, SimReset, StopCommand)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from services.robot_bridge.core import BridgeCore, CommandRefused, CoreConfig, StepOutput
 from services.robot_bridge.motion import MotionLimits
 from services.robot_bridge.sim.knockout import TransportKnockOut
-
-POLICY_CONTROLLERS = ("planner", "corrector")
-
-
-class CameraConfig(Frozen):
-    # Camera names published in each observation, in order.
-    names: tuple[str, ...] = ("wrist", "side")
-    # Published image size (pixels).
-    width: int = 256
-    height: int = 256
-    # JPEG quality of published images (OpenCV, 0-100).
-    jpeg_quality: int = Field(90, ge=10, le=100)
+from services.robot_bridge.sim.observation import CameraConfig, camera_image, truth_message
+from services.robot_bridge.sim.setup import make_sim, reset_sim
 
 
 class BridgeConfig(Frozen):
@@ -78,7 +65,7 @@ class BridgeService(Service):
         self.config = cell.section(self.name, BridgeConfig)
         self.sim = None
         if self.config.backend == "sim":
-            self.sim = make_sim(self.config)
+            self.sim = make_sim(self.config.sim, self.config.task, self.config.split, self.config.seed)
             robot = self.sim
         else:
             raise ConfigError("robot_bridge.backend 'ur' (ur_rtde + Robotiq socket) is not built yet: use 'sim'")
@@ -90,6 +77,7 @@ class BridgeService(Service):
         # Fast pacing: the robot clock before which the controlling policy is not asked again (after an
         # answer that moved nothing, or none at all), so the clock, and every limit timed on it, runs on.
         self._policy_rest_until = 0.0
+        self._chunk_end_t = 0.0  # robot time the last accepted servo chunk's steps run out
         self._wall0 = time.monotonic()
         self._sim0 = robot.time
         self._next_truth_t = 0.0
@@ -139,6 +127,8 @@ class BridgeService(Service):
                 source=command.source, reason=exc.reason[:300]))
             return
         self.accepted += 1
+        if isinstance(command, ServoChunk):
+            self._chunk_end_t = self.core.robot.time + len(command.steps) * command.dt
         if answers:
             self._awaiting_obs = None
 
@@ -152,7 +142,7 @@ class BridgeService(Service):
 
     def _on_mode(self, _key: str, mode: ModeAnnouncement) -> None:
         self.core.update_mode(mode)
-        if self.core.authority.controller not in POLICY_CONTROLLERS:
+        if self.core.authority.controller not in POLICY_ROLES:
             self._awaiting_obs = None
 
     def _on_perturb(self, _key: str, p: Perturbation) -> None:
@@ -167,7 +157,7 @@ class BridgeService(Service):
         if self.core.moving:
             return ControlReply(ok=False, message="the arm is moving: stop it before a reset")
         self.sim.rendered(wait=True)  # frames still rendering show the old episode: never published
-        self._awaiting_obs, self._policy_rest_until = None, 0.0
+        self._awaiting_obs, self._policy_rest_until, self._chunk_end_t = None, 0.0, 0.0
         reset_sim(self.sim, request.task, request.split, request.seed)
         self.core.reset_robot()
         self._realign_clock()
@@ -193,16 +183,19 @@ class BridgeService(Service):
             steps = 0 if self._waiting_for_policy(now) else self.config.max_catchup_steps
         for _ in range(max(steps, 0)):
             self._publish_outputs(self.core.step())
-            if self.config.pacing == "fast" and self._policy_tick_due():
-                self._publish_obs(force=True)  # the policy's turn: ask it with a fresh observation
-                break
+            if self._awaiting_obs is not None:
+                break  # the policy's turn: it was asked with this step's observation
         if self.sim is not None:
             self._publish_rendered(wait=self._awaiting_obs is not None)
 
     def _policy_tick_due(self) -> bool:
-        """Fast pacing: a policy holds authority and its last chunk has run out."""
-        return (self.core.authority.controller in POLICY_CONTROLLERS and not self.core.moving
-                and self.core.robot.time >= self._policy_rest_until)
+        """Fast pacing: a policy holds authority and the executed part of its last chunk has run out
+        (or the arm rests), as the policy runtime judges it in realtime pacing: the policy is asked at
+        an observation of the 30 Hz stream, the same observations a realtime cell shows it."""
+        c = self.core
+        return (self.config.pacing == "fast" and c.authority.controller in POLICY_ROLES
+                and c.robot.time >= self._policy_rest_until
+                and (not c.moving or c.robot.time + 1e-6 >= self._chunk_end_t))
 
     def _waiting_for_policy(self, now: float) -> bool:
         if self._awaiting_obs is None:
@@ -227,11 +220,11 @@ class BridgeService(Service):
         if out.unreachable:
             self.reject(self.keys.cmd_all, "joint_limits", "setpoint unreachable within joint limits: arm stopped")
         if out.obs_due:
-            self._publish_obs()
+            self._publish_obs(ask_policy=self._policy_tick_due())
         if self.sim is not None:
             self._sim_extras()
 
-    def _publish_obs(self, force: bool = False) -> None:
+    def _publish_obs(self, ask_policy: bool = False) -> None:
         """Capture the cameras and the state now; the render thread rasterises the images while the
         simulation steps on, and ``_publish_rendered`` sends the observation once they are done."""
         if not self._obs_pub.matching_status.matching:
@@ -239,7 +232,7 @@ class BridgeService(Service):
         self._obs_seq += 1
         cams = self.config.cameras
         self.sim.render_async((self._obs_seq, self.core.state()), cams.width, cams.height)
-        if force:
+        if ask_policy:
             self._awaiting_obs, self._awaiting_since = self._obs_seq, time.monotonic()
 
     def _publish_rendered(self, wait: bool = False) -> None:
@@ -267,7 +260,8 @@ class BridgeService(Service):
                 "robot_time": round(c.robot.time, 4), "motion": c.executor.state.value,
                 "mode": c.authority.mode, "epoch": c.authority.epoch, "controller": c.authority.controller,
                 "drop_monitor_armed": c.monitor.armed,
-                "released_while_armed": c.released_while_armed, "gripper_timeouts": c.gripper_timeouts, "obs_seq": self._obs_seq}
+                "released_while_armed": c.released_while_armed, "gripper_timeouts": c.gripper_timeouts,
+                "obs_seq": self._obs_seq}
 
     def shutdown(self) -> None:
         if self.sim is not None:
@@ -276,46 +270,3 @@ class BridgeService(Service):
     def close(self) -> None:
         self._obs_pub.undeclare()
         super().close()
-
-
-def truth_message(sim, seq: int) -> GroundTruth:
-    """The privileged ground truth of the simulated cell, for the scripted operator and evaluation."""
-    truth = sim.truth()
-    tolerance = sim.task.tolerance
-    return GroundTruth(
-        t=sim.time, seq=seq, task=sim.task.name,
-        flags={k: bool(v) for k, v in truth.items() if isinstance(v, (bool, np.bool_))},
-        component_pose=np.asarray(truth["component_pose"]).tolist(),
-        pregrasp_pose=np.asarray(sim.pregrasp_pose()).tolist(),
-        pregrasp_tolerance_m=tolerance.position_mm / 1000.0,
-        pregrasp_tolerance_rad=float(np.deg2rad(tolerance.yaw_deg)),
-        grasp_pose=np.asarray(sim.grasp_pose()).tolist())
-
-
-def camera_image(camera: str, rgb: np.ndarray, quality: int) -> CameraImage:
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
-    if not ok:
-        raise RuntimeError("JPEG encoding failed")
-    return CameraImage(camera=camera, width=rgb.shape[1], height=rgb.shape[0], jpeg=buf.tobytes())
-
-
-def camera_images(sim, cameras: CameraConfig) -> list[CameraImage]:
-    """Every configured camera, rendered now and JPEG-encoded: what an observation carries."""
-    return [camera_image(name, sim.render(name, cameras.width, cameras.height), cameras.jpeg_quality)
-            for name in cameras.names]
-
-
-def make_sim(config: BridgeConfig):
-    from services.robot_bridge.sim.cell import SimCell
-    from services.robot_bridge.sim.config import SimConfig
-
-    sim = SimCell(SimConfig(**config.sim))
-    reset_sim(sim, config.task, config.split, config.seed)
-    return sim
-
-
-def reset_sim(sim, task: str, split: str, seed: int) -> None:
-    from services.robot_bridge.sim import placements
-
-    placement = placements.paper8()[seed % 8] if split == "paper8" else placements.sample(split, seed)
-    sim.reset(task, placement)

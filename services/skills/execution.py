@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Literal, Union
+from typing import Literal
 
 import numpy as np
 
 from schemas.errors import SelfVlaError
-from schemas.messages import DropEvent, MotionProgress, PathWaypoint, RobotState
+from schemas.messages import DropEvent, MotionProgress, PathWaypoint, RobotState, SkillFailure, SkillSegment
 
 from .generation import PathSegment, full_path, remaining_path
 from .library import Skill
@@ -62,9 +62,11 @@ class PublishStatus:
     waypoint_index: int  # last waypoint reached, in the whole skill (relative, then absolute); -1 before
     total: int  # waypoints in the whole skill
     reason: str = ""
+    failure: SkillFailure | None = None  # set with state failed
+    segment: SkillSegment = "none"  # the path segment running
 
 
-Action = Union[SendPath, SetDropMonitor, StopArm, PublishStatus]
+Action = SendPath | SetDropMonitor | StopArm | PublishStatus
 
 
 class SkillExecution:
@@ -77,11 +79,12 @@ class SkillExecution:
         if run == "full" and tcp_pose is None:
             raise ExecutionError("a full run needs the TCP pose where the planner stopped")
         self.skill, self.run, self.config = skill, run, config
-        self.segments = full_path(skill, tcp_pose) if run == "full" else remaining_path(skill)
+        self.segments = full_path(skill, tcp_pose) if run == "full" and tcp_pose is not None else remaining_path(skill)
         self._prefix = f"{skill.name}.{run}." if path_id_prefix is None else path_id_prefix
         self._check_path_ids()
         self.state: StatusState | Literal["pending"] = "pending"
         self.reason = ""
+        self.failure: SkillFailure | None = None
         self._segment = -1
         self._reached = -1  # last waypoint reached in the current segment
         self._checking_since: float | None = None  # time the segment before a grasp check ended
@@ -107,7 +110,8 @@ class SkillExecution:
                 or progress.path_id != self.path_id:
             return []
         if progress.state in ("stopped", "rejected"):
-            return self._fail(f"motion_{progress.state}: {progress.reason}", stop=False)
+            failure = SkillFailure.MOTION_STOPPED if progress.state == "stopped" else SkillFailure.MOTION_REJECTED
+            return self._fail(failure, f"motion_{progress.state}: {progress.reason}", stop=False)
         if progress.state == "done":
             return self._segment_done(progress.t)
         return self._advance_to(progress.waypoint_index)
@@ -120,7 +124,7 @@ class SkillExecution:
             return []
         self._checking_since = None
         if self._holds_nothing(state):
-            return self._fail("grasp_failed", stop=False)
+            return self._fail(SkillFailure.GRASP_FAILED, "grasp_failed", stop=False)
         status = [self._status("grasp_ok")] if self.current.phase == "pick" else []
         return status + self._begin_segment(self._segment + 1)
 
@@ -128,11 +132,11 @@ class SkillExecution:
         """A drop event from the bridge's monitor: fatal while this run armed it, ignored otherwise."""
         if not self.active or not self._armed:
             return []
-        return self._fail("dropped", stop=True)
+        return self._fail(SkillFailure.DROPPED, "dropped", stop=True)
 
     def cancel(self, reason: str) -> list[Action]:
         """Abandon the run (operator abort, mode change): stop the arm, disarm the monitor."""
-        return self._fail(reason, stop=True) if self.active else []
+        return self._fail(SkillFailure.CANCELLED, reason, stop=True) if self.active else []
 
     # --- queries -----------------------------------------------------------------------------------
 
@@ -202,10 +206,10 @@ class SkillExecution:
         self._armed = False
         return [SetDropMonitor(False)]
 
-    def _fail(self, reason: str, stop: bool) -> list[Action]:
+    def _fail(self, failure: SkillFailure, reason: str, stop: bool) -> list[Action]:
         actions: list[Action] = [StopArm(reason)] if stop else []
         actions += self._disarm()
-        self.state, self.reason, self._checking_since = "failed", reason, None
+        self.state, self.reason, self.failure, self._checking_since = "failed", reason, failure, None
         return actions + [self._status("failed", reason)]
 
     def _holds_nothing(self, state: RobotState) -> bool:
@@ -213,7 +217,8 @@ class SkillExecution:
         return state.gripper_width - commanded_gap < self.skill.grasp_threshold_m
 
     def _status(self, state: StatusState, reason: str = "") -> PublishStatus:
-        return PublishStatus(state, self.waypoint_index, self.skill.waypoint_count, reason)
+        segment: SkillSegment = self.current.phase if self._segment >= 0 else "none"
+        return PublishStatus(state, self.waypoint_index, self.skill.waypoint_count, reason, self.failure, segment)
 
     def _path_id(self, index: int) -> str:
         return f"{self._prefix}{self.segments[index].phase}"

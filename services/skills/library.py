@@ -1,4 +1,4 @@
-"""The skill library: one skill = one JSON file validated by :class:`Skill` (DESIGN.md section 5).
+"""The skill library: one skill = one JSON file validated by :class:`Skill` (docs/architecture.md, "Skills").
 
 A skill is the paper's waypoint sequence tau: ``relative`` waypoints (poses in the TCP frame at the
 moment the planner stopped) for the extraction phase, then ``absolute`` waypoints (robot base frame)

@@ -121,7 +121,8 @@ class SkillsService(Service):
                 self.publish(self.keys.skills_status, SkillStatus(
                     t=t, seq=self._status_seq, skill=self._run.skill, episode_id=self._run.episode_id,
                     run=self._run.run, state=action.state, waypoint_index=action.waypoint_index,
-                    total=action.total, reason=action.reason[:300]))
+                    total=action.total, reason=action.reason[:300], failure=action.failure,
+                    segment=action.segment))
 
     def status_extra(self) -> dict[str, Any]:
         return {"skills": sorted(self.library),

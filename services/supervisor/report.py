@@ -16,7 +16,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from geometry import pose as P
-from schemas.messages import EpisodeReport
+from schemas.messages import EpisodeReport, StopError
 
 from .state_machine import Episode
 
@@ -56,6 +56,7 @@ class TruthLog:
         self.extracted_and_held = False  # out of seat and held in the same observation
         self.region_reached = False  # TCP inside the pre-grasp region in some observation
         self.stop_in_region: bool | None = None  # None: the planner never stopped
+        self.stop_error: StopError | None = None  # where the planner stopped against the pre-grasp pose
 
     def observe(self, flags: Mapping[str, bool], tcp_pose: Sequence[float] | None = None,
                 pregrasp_pose: Sequence[float] | None = None, tolerance_m: float | None = None,
@@ -73,6 +74,13 @@ class TruthLog:
         """Judge the approach where the planner emitted its (first) stop token."""
         if self.stop_in_region is None:
             self.stop_in_region = self.in_region(tcp_pose, pregrasp_pose, tolerance_m, tolerance_rad)
+            tcp, target = np.asarray(tcp_pose, dtype=float), np.asarray(pregrasp_pose, dtype=float)
+            angle = float(np.rad2deg(P.rotation_angle(P.orientation_error(target, tcp))))
+            self.stop_error = StopError(
+                distance_mm=round(float(np.linalg.norm(tcp[:3] - target[:3])) * 1000.0, 3),
+                horizontal_mm=round(float(np.linalg.norm(tcp[:2] - target[:2])) * 1000.0, 3),
+                angle_deg=round(angle, 3), tolerance_mm=round(tolerance_m * 1000.0, 3),
+                tolerance_deg=None if tolerance_rad is None else round(float(np.rad2deg(tolerance_rad)), 3))
 
     def in_region(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float,
                   tolerance_rad: float | None = None) -> bool:
@@ -94,7 +102,8 @@ def build_report(episode: Episode, truth: TruthLog, planner: str, corrector: str
         approaching=approached, disassembly=truth.disassembled(episode.task),
         final_success=bool(truth.last_flags.get("component_placed", False)),
         duration_s=max(0.0, end - episode.t_start), ended_because=ended_because(episode)[:300],
-        timeline=list(episode.timeline), corrector_attempts=episode.corrector_attempts)
+        timeline=list(episode.timeline), corrector_attempts=episode.corrector_attempts,
+        stop_error=truth.stop_error)
 
 
 def ended_because(episode: Episode) -> str:

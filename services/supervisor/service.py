@@ -15,7 +15,7 @@ from schemas import codec
 from schemas.errors import DecodeError
 from schemas.keys import SERVICES
 from schemas.messages import (ControlReply, ControlRequest, EpisodeReport, GroundTruth, Message, Mode,
-                              ModeAnnouncement, Perturbation, RobotState, SimReset, SkillInvoke,
+                              ModeAnnouncement, OperatorVariation, Perturbation, RobotState, SimReset, SkillInvoke,
                               SkillInvokeReply, SkillSelection, SkillSelectRequest, SkillStatus, StopCommand,
                               StopTokenEvent)
 from services.common.config import CellConfig, Frozen
@@ -74,6 +74,7 @@ class SupervisorService(Service):
         self.state: RobotState | None = None
         self.last_report: EpisodeReport | None = None
         self._instruction = ""
+        self._operator: OperatorVariation | None = None
         self._task: str | None = None
         self._last_announce = -1e9
         self._wall = 0.0  # monotonic time of the current loop turn
@@ -128,26 +129,30 @@ class SupervisorService(Service):
             return self._reply(False, f"cannot run in mode {self.machine.mode.value}{hint}")
         if self.cell.profile == "sim" and not self._reset_simulation(request):
             return self._reply(False, f"simulation reset failed: {self.counters.last_error}")
-        instruction = str(request.options.get("instruction") or self.machine.config.instruction_for(request.task))
+        options = request.options
+        instruction = options.instruction or self.machine.config.instruction_for(request.task)
         self.truth_log, self._instruction, self._task = TruthLog(), instruction, request.task
-        transition = self.machine.run(self.now, request.task, request.mode, request.seed, instruction)
+        self._operator = options.operator
+        transition = self.machine.run(self.now, request.task, request.mode, request.seed, instruction,
+                                      options.stop_after)
         self._perform(transition)
         return self._reply(transition.ok, transition.message)
 
     def _reset_simulation(self, request: ControlRequest) -> bool:
-        split = str(request.options.get("split", self.config.sim_split))
+        options = request.options
+        split = options.split or self.config.sim_split
         reply = self.request(self.keys.sim_reset, SimReset(task=request.task, split=split, seed=request.seed or 0),
                              ControlReply)
         if reply is None or not reply.ok:
             self.counters.last_error = reply.message if reply is not None else self.counters.last_error
             return False
         self.truth = self.state = None  # both belong to the old clock: the reset restarted it at zero
-        if request.options.get("knock_out"):
-            self.publish(self.keys.sim_perturb, Perturbation(kind="knock_out", at=request.options["knock_out"]))
-        if request.options.get("grasp_failure"):
+        if options.knock_out:
+            self.publish(self.keys.sim_perturb, Perturbation(kind="knock_out", at=options.knock_out))
+        if options.grasp_failure:
             # "every": each regrasp fails too, an episode the corrector cannot recover
-            every = request.options["grasp_failure"] == "every"
-            self.publish(self.keys.sim_perturb, Perturbation(kind="grasp_failure", at="every" if every else "now"))
+            at = "every" if options.grasp_failure == "every" else "now"
+            self.publish(self.keys.sim_perturb, Perturbation(kind="grasp_failure", at=at))
         return True
 
     def _reply(self, ok: bool, message: str) -> ControlReply:
@@ -173,8 +178,8 @@ class SupervisorService(Service):
         if status.state == "done":
             self._perform(self.machine.skill_done(self.now, status.run))
         elif status.state == "failed":
-            self._perform(self.machine.skill_failed(self.now, status.run, _failure_kind(status.reason),
-                                                    status.waypoint_index))
+            self._perform(self.machine.skill_failed(self.now, status.run, status.failure, status.waypoint_index,
+                                                    status.reason))
 
     def _on_state(self, _key: str, state: RobotState) -> None:
         self.state = state
@@ -207,7 +212,7 @@ class SupervisorService(Service):
             skill=action.skill, run=action.run, episode_id=action.episode_id, epoch=action.epoch), SkillInvokeReply)
         if reply is None or not reply.accepted:
             why = reply.reason if reply is not None else "skill engine did not answer"
-            self._perform(self.machine.skill_failed(self.now, action.run, f"invoke refused: {why}"))
+            self._perform(self.machine.skill_failed(self.now, action.run, None, reason=f"invoke refused: {why}"))
 
     def _finish(self) -> None:
         report = build_report(self.machine.episode, self.truth_log, self.config.planner_backend,
@@ -221,7 +226,7 @@ class SupervisorService(Service):
         self.publish(self.keys.supervisor_mode, ModeAnnouncement(
             mode=m.mode, epoch=m.epoch, controller=m.controller,
             episode_id=m.episode.episode_id if m.episode else "", task=self._task,
-            instruction=self._instruction, t=self.now))
+            instruction=self._instruction, t=self.now, operator=self._operator if m.episode else None))
 
     # --- loop ----------------------------------------------------------------------------------
 
@@ -251,9 +256,3 @@ class SupervisorService(Service):
         self._alive_sub.undeclare()
         super().close()
 
-
-def _failure_kind(reason: str) -> str:
-    """The skill engine reports e.g. ``grasp_failed`` or ``motion_stopped: ...``: the correctable kinds go
-    to the machine as they are, anything else with its full reason."""
-    kind = reason.split(":", 1)[0].strip()
-    return kind if kind in ("grasp_failed", "dropped") else (reason or "other")

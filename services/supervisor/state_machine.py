@@ -1,4 +1,4 @@
-"""The SELF-VLA loop as a pure state machine (DESIGN.md section 5, the paper's Algorithm 1).
+"""The SELF-VLA loop as a pure state machine (docs/architecture.md, "The state machine"; the paper's Algorithm 1).
 
 Modes: idle, planner, skill, corrector, done, failed, estop, and e2e (the end-to-end baseline: one
 policy, the planner process's e2e backend, for the whole task). Every mode change increments the epoch
@@ -12,16 +12,15 @@ The skill engine is told to abandon a run by the mode announcement itself (any m
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal, Protocol, Union
+from typing import Literal, Protocol
 
-from schemas.messages import Mode, TimelineEntry
+from schemas.messages import CONTROLLER_OF_MODE, CORRECTABLE_FAILURES, INSTRUCTIONS, Mode, SkillFailure, Task, TimelineEntry
 
 RunMode = Literal["selfvla", "e2e"]
 SkillRun = Literal["full", "resume"]
+StopAfter = Literal["approach", "correction"]
 ACTIVE = frozenset({Mode.PLANNER, Mode.SKILL, Mode.CORRECTOR, Mode.E2E})
 CAN_RUN = frozenset({Mode.IDLE, Mode.DONE, Mode.FAILED})
-CONTROLLER = {Mode.PLANNER: "planner", Mode.SKILL: "skills", Mode.CORRECTOR: "corrector", Mode.E2E: "planner"}
-CORRECTABLE = frozenset({"grasp_failed", "dropped"})  # skill failures the corrector recovers from
 
 
 @dataclass(frozen=True)
@@ -37,12 +36,10 @@ class LoopConfig:
     # Services that must be alive to start, and to keep running, an episode of each kind.
     selfvla_services: tuple[str, ...] = ("robot_bridge", "planner", "skills", "corrector")
     e2e_services: tuple[str, ...] = ("robot_bridge", "planner")
-    # The instruction used when a run request carries none, per task.
-    default_instructions: tuple[tuple[str, str], ...] = (
-        ("cpu", "extract the CPU from the socket"), ("ram", "remove the RAM module from the slot"))
 
     def instruction_for(self, task: str) -> str:
-        return dict(self.default_instructions).get(task, "")
+        """The instruction of a run request that carries none."""
+        return INSTRUCTIONS.get(task, "")
 
 
 class SkillChoice(Protocol):
@@ -95,7 +92,7 @@ class FinishEpisode:
     reason: str
 
 
-Action = Union[Announce, InvokeSkill, StopArm, RecordTimeline, FinishEpisode]
+Action = Announce | InvokeSkill | StopArm | RecordTimeline | FinishEpisode
 
 
 @dataclass(frozen=True)
@@ -110,7 +107,7 @@ class Episode:
     """The record of one episode, filled as it runs (read by ``report.py``)."""
 
     episode_id: str
-    task: str
+    task: Task
     mode: RunMode
     seed: int | None
     instruction: str
@@ -122,6 +119,7 @@ class Episode:
     planner_stop_t: float | None = None  # when the planner's stop token invoked the skill
     ended_because: str = ""
     last_failure: str = ""  # e.g. "skill failed: grasp_failed at waypoint 9"
+    stop_after: StopAfter | None = None  # end the episode at this phase's stop token (recording)
 
 
 # --- the machine -----------------------------------------------------------------------------------
@@ -140,13 +138,14 @@ class SupervisorStateMachine:
 
     @property
     def controller(self) -> str | None:
-        return CONTROLLER.get(self.mode)
+        return CONTROLLER_OF_MODE.get(self.mode)
 
     # --- operator ----------------------------------------------------------------------------------
 
     def run(self, t: float, task: str, mode: RunMode = "selfvla", seed: int | None = None,
-            instruction: str | None = None) -> Transition:
-        """Start an episode: select the skill (SELF-VLA) and hand control to the planner."""
+            instruction: str | None = None, stop_after: StopAfter | None = None) -> Transition:
+        """Start an episode: select the skill (SELF-VLA) and hand control to the planner. ``stop_after``
+        ends it at the planner's (approach) or the corrector's (correction) stop token."""
         instruction = instruction or self.config.instruction_for(task)
         refusal = self._run_refusal(task, mode)
         choice = None if refusal or mode == "e2e" else self.chooser.select(instruction)
@@ -154,8 +153,8 @@ class SupervisorStateMachine:
         if refusal:
             return Transition(False, refusal)
         self._episodes += 1
-        self.episode = Episode(f"ep{self._episodes:04d}", task, mode, seed, instruction,
-                               choice.skill if choice else None, t)
+        self.episode = Episode(f"ep{self._episodes:04d}", task, mode, seed, instruction,  # type: ignore[arg-type]
+                               choice.skill if choice else None, t, stop_after=stop_after)
         first = Mode.E2E if mode == "e2e" else Mode.PLANNER
         return Transition(True, f"episode {self.episode.episode_id} started", tuple(self._enter(first, t)))
 
@@ -189,7 +188,10 @@ class SupervisorStateMachine:
         stale = self._stale(Mode.PLANNER, epoch)
         if stale:
             return Transition(False, stale)
+        assert self.episode is not None  # a planner phase runs in an episode
         self.episode.planner_stop_t = t
+        if self.episode.stop_after == "approach":
+            return Transition(True, "done", tuple(self._finish(t, Mode.DONE, "stopped after approach")))
         return Transition(True, "planner stop: skill", tuple(self._invoke(t, "full")))
 
     def corrector_stop(self, t: float, epoch: int) -> Transition:
@@ -197,6 +199,9 @@ class SupervisorStateMachine:
         stale = self._stale(Mode.CORRECTOR, epoch)
         if stale:
             return Transition(False, stale)
+        assert self.episode is not None  # a corrector phase runs in an episode
+        if self.episode.stop_after == "correction":
+            return Transition(True, "done", tuple(self._finish(t, Mode.DONE, "stopped after correction")))
         return Transition(True, "corrector stop: skill resume", tuple(self._invoke(t, "resume")))
 
     def skill_done(self, t: float, run: SkillRun) -> Transition:
@@ -205,12 +210,18 @@ class SupervisorStateMachine:
             return Transition(False, f"skill done ({run}) ignored in mode {self.mode.value}")
         return Transition(True, "done", tuple(self._finish(t, Mode.DONE, "skill done: placement path finished")))
 
-    def skill_failed(self, t: float, run: SkillRun, reason: str, waypoint_index: int = -1) -> Transition:
-        """A failed skill: grasp_failed/dropped -> corrector (within the attempt limit); else failed."""
+    def skill_failed(self, t: float, run: SkillRun, failure: SkillFailure | None, waypoint_index: int = -1,
+                     reason: str = "") -> Transition:
+        """A failed skill: a correctable failure (CORRECTABLE_FAILURES) -> corrector, within the attempt
+        limit; any other failure, or one without a kind (``failure`` None: e.g. an invoke refused) -> failed."""
         if self.mode is not Mode.SKILL or run != self._skill_run:
             return Transition(False, f"skill failure ({run}) ignored in mode {self.mode.value}")
-        self.episode.last_failure = f"skill failed: {reason} at waypoint {waypoint_index}"
-        if reason not in CORRECTABLE:
+        failure = None if failure is None else SkillFailure(failure)
+        label = failure.value if failure is not None else ""
+        what = (reason if reason.startswith(label) else f"{label}: {reason}" if reason else label) or "unknown"
+        assert self.episode is not None  # a skill runs in an episode
+        self.episode.last_failure = f"skill failed: {what} at waypoint {waypoint_index}"
+        if failure not in CORRECTABLE_FAILURES:
             return Transition(True, "failed", tuple(self._fail(t, self.episode.last_failure)))
         if self.episode.corrector_attempts >= self.config.max_corrector_attempts:
             why = f"{self.episode.last_failure}; corrector attempts exhausted ({self.episode.corrector_attempts})"
@@ -230,6 +241,7 @@ class SupervisorStateMachine:
         """Time passes: an active episode over its time limit, or a policy over its phase's, fails."""
         if self.mode not in ACTIVE:
             return Transition(True, "")
+        assert self.episode is not None  # an active mode runs an episode
         if t - self.episode.t_start > self.config.episode_time_limit_s:
             why = f"time limit: {t - self.episode.t_start:.1f} s > {self.config.episode_time_limit_s:.1f} s"
             return Transition(True, "failed", tuple(self._fail(t, why)))
@@ -247,7 +259,7 @@ class SupervisorStateMachine:
     def service_missing(self, t: float, service: str) -> Transition:
         """A liveliness token disappeared: fatal if the running episode needs that service."""
         self.alive.discard(service)
-        if self.mode not in ACTIVE or service not in self._needed(self.episode.mode):
+        if self.mode not in ACTIVE or self.episode is None or service not in self._needed(self.episode.mode):
             return Transition(True, "")
         return Transition(True, "failed", tuple(self._fail(t, f"service missing: {service}")))
 
@@ -272,6 +284,7 @@ class SupervisorStateMachine:
         return ""
 
     def _invoke(self, t: float, run: SkillRun) -> list[Action]:
+        assert self.episode is not None and self.episode.skill is not None  # a SELF-VLA episode selected one
         self._skill_run = run
         actions = self._enter(Mode.SKILL, t, run)
         return actions + [InvokeSkill(self.episode.skill, run, self.episode.episode_id, self.epoch)]
@@ -280,6 +293,7 @@ class SupervisorStateMachine:
         return [StopArm(True, reason)] + self._finish(t, Mode.FAILED, reason)
 
     def _finish(self, t: float, mode: Mode, reason: str) -> list[Action]:
+        assert self.episode is not None  # only an episode finishes
         actions = self._enter(mode, t, reason)
         self.episode.t_end, self.episode.ended_because = t, reason
         return actions + [FinishEpisode(self.episode.episode_id, mode, reason)]
@@ -294,6 +308,7 @@ class SupervisorStateMachine:
         return actions
 
     def _record(self, mode: Mode, t: float, note: str) -> TimelineEntry:
+        assert self.episode is not None  # called while one runs
         timeline = self.episode.timeline
         if timeline:
             timeline[-1] = timeline[-1].model_copy(update={"t_end": t})

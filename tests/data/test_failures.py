@@ -4,11 +4,10 @@ the corrector dataset keeps."""
 import numpy as np
 import pytest
 
-from services.robot_bridge.sim import placements
+from selfvla.record import RecordConfig, failure_kind_of, fails, record
+from tests.tiny import tiny_cell
 from vla.data.build import dataset_episodes
-from vla.data.cli import failure_kind_of, fails
-from vla.data.episode import PHASES, SEGMENTS
-from vla.data.recorder import EpisodeRecorder, EpisodeSpec, RecordConfig
+from vla.data.episode import PHASES, SEGMENTS, list_episodes, read_episode
 
 
 def test_mixed_failures_take_pickup_and_transport_in_turn():
@@ -20,16 +19,14 @@ def test_mixed_failures_take_pickup_and_transport_in_turn():
 
 
 @pytest.fixture(scope="module")
-def knocked_out():
-    config = RecordConfig(image_width=64, image_height=64, stop_after="correction", failure_kind="transport",
-                          limits={"max_linear_accel": 2.0})
-    recorder = EpisodeRecorder(config)
-    try:
-        episode = recorder.record(EpisodeSpec("ram", placements.sample("train", 3), "train", 3, True, "transport"))
-        truth = recorder.cell.truth()
-    finally:
-        recorder.close()
-    return episode, truth
+def knocked_out(tmp_path_factory):
+    out = tmp_path_factory.mktemp("knocked_out")
+    config = RecordConfig(stop_after="correction", failure_kind="transport", limits={"max_linear_accel": 2.0})
+    record("ram", 1, out, placements="random", failure_share=1.0, seed=3, config=config, cell_config=tiny_cell(),
+           progress=False)
+    ((_, path),) = list_episodes(out)
+    episode = read_episode(path)
+    return episode, episode.privileged["truth_flags"]
 
 
 def test_the_part_knocked_out_in_the_transport_is_regrasped_from_the_board(knocked_out):
@@ -37,13 +34,13 @@ def test_the_part_knocked_out_in_the_transport_is_regrasped_from_the_board(knock
     f = episode.frames
     meta = episode.meta
     assert meta["failure_kind"] == "transport" and meta["corrections"] == 1
-    assert meta["ended_because"] == "stopped after correction"
+    assert meta["ended_because"].startswith("stopped after correction")
     # the skill extracted and began placing (the drop monitor's transport), then the correction took over
     placing = np.flatnonzero((f["phase"] == PHASES.index("skill")) & (f["segment"] == SEGMENTS.index("place")))
     correcting = np.flatnonzero(f["phase"] == PHASES.index("correction"))
     assert len(placing) > 0 and len(correcting) > 30 and placing[-1] < correcting[0]
     # at the corrector's stop the fingers hold the module again, out of its slot
-    assert meta["correction_held"] == [True] and truth["component_held"]
+    assert episode.privileged["correction_held"] == [True] and truth["component_held"]
     assert f["gripper_width"][-1] > 0.002
 
 

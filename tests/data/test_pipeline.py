@@ -11,16 +11,18 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from selfvla.record import RecordConfig, record
+from tests.tiny import tiny_cell
 from vla.data.build import STOP_FRAMES
-from vla.data.cli import build, export, record
+from vla.data.cli import build, export
 from vla.data.episode import PHASES, list_episodes, read_episode
-from vla.data.recorder import RecordConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCTOR_VENV = ROOT / ".cache" / "lerobot-doctor-venv"
-# Tiny settings: small images, the episode cut after 5 s of robot time (approach + start of the skill).
+# Tiny settings: small images, the episode cut after 7 s of robot time (approach + start of the skill).
 # The limits override: the skill library's 2 m/s^2 waypoints exceed the bridge's default 1.5 m/s^2.
-TINY = RecordConfig(image_width=64, image_height=64, max_time_s=5.0, limits={"max_linear_accel": 2.0})
+TINY = RecordConfig(limits={"max_linear_accel": 2.0})
+TINY_CELL = tiny_cell(episode_time_limit_s=7.0)
 
 
 def doctor() -> Path | None:
@@ -38,7 +40,7 @@ def doctor() -> Path | None:
 @pytest.fixture(scope="module")
 def pipeline(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("data")
-    summary = record("cpu", 1, tmp / "raw", config=TINY, progress=False)
+    summary = record("cpu", 1, tmp / "raw", config=TINY, cell_config=TINY_CELL, progress=False)
     built = build([str(tmp / "raw")], str(tmp / "ds"))
     return tmp, summary, built
 
@@ -46,7 +48,7 @@ def pipeline(tmp_path_factory):
 def test_recording_is_resumable_and_labelled(pipeline):
     tmp, summary, _ = pipeline
     assert summary["recorded"] == 1
-    again = record("cpu", 1, tmp / "raw", config=TINY, progress=False)
+    again = record("cpu", 1, tmp / "raw", config=TINY, cell_config=TINY_CELL, progress=False)
     assert again["recorded"] == 0 and again["skipped"] == 1
     ((_, path),) = list_episodes(tmp / "raw")
     ep = read_episode(path)

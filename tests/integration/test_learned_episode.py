@@ -39,11 +39,11 @@ def test_the_shipped_planner_stops_near_the_pregrasp_pose_on_held_out_placements
     """The shipped planner, fed what the bridge publishes: it stops on each of three held-out placements
     per task, near the pre-grasp pose (within twice the task's tolerance here, so that a slower or
     different machine cannot flake it; `selfvla bench policy` measures the region itself)."""
-    from vla.compact.probe import approach_probe
+    from selfvla.bench_policy import approach_probe
 
     for task in ("cpu", "ram"):
         result = approach_probe("planner_10hz", task, trials=3, seed=11, progress=False)
-        tol = result["tolerance"]
         assert result["stopped"] == 3, result["episodes"]
         for row in result["episodes"]:
-            assert row["horizontal_mm"] <= 2 * tol["mm"] and row["error_deg"] <= 2 * tol["deg"], row
+            stop = row["stop_error"]
+            assert stop["horizontal_mm"] <= 2 * stop["tolerance_mm"] and stop["angle_deg"] <= 2 * stop["tolerance_deg"], row

@@ -1,14 +1,16 @@
 import pytest
 
-from schemas.keys import SERVICES, Keys
+from schemas.keys import KEY_TABLE, SERVICES, Keys, key_pattern
+
+
+def _key(keys: Keys, name: str) -> str:
+    builder = getattr(keys, name)
+    return builder("planner") if callable(builder) else builder
 
 
 def test_keys_are_rooted_at_cell():
     k = Keys("cellA")
-    keys = [k.robot_state, k.robot_obs, k.cmd_servo, k.cmd_path, k.cmd_gripper, k.cmd_stop, k.event_drop,
-            k.skills_invoke, k.skills_status, k.planner_stop, k.corrector_stop, k.supervisor_mode,
-            k.supervisor_ctl, k.supervisor_status, k.sim_truth, k.alive("robot_bridge"),
-            k.service_status("planner")]
+    keys = [_key(k, row.name) for row in KEY_TABLE]
     assert all(key.startswith("selfvla/cellA/") for key in keys)
     assert len(set(keys)) == len(keys)
     assert k.cmd_servo == "selfvla/cellA/robot/cmd/servo"
@@ -29,3 +31,10 @@ def test_bad_chunks_rejected(bad):
         Keys(bad)
     with pytest.raises(ValueError):
         Keys().alive(bad)
+
+
+def test_table_patterns_are_the_built_keys():
+    k = Keys()
+    for row in KEY_TABLE:
+        pattern = key_pattern(row.name).replace("<service>", "planner")
+        assert _key(k, row.name) == f"selfvla/cell0/{pattern}"

@@ -1,15 +1,17 @@
-"""Test helpers: run a reference skill from a (possibly offset) start pose, the way the skill engine
-will: extraction waypoints relative to where the TCP stopped, placement waypoints absolute."""
+"""Test helpers: run a reference skill from a (possibly offset) start pose through the bridge's motion
+executor, the way the skill engine does: extraction waypoints relative to where the TCP stopped,
+placement waypoints absolute, each stretch one blended path."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from geometry import pose as P
+from schemas.messages import MotionProgress
 from services.robot_bridge.sim.cell import SimCell
 from services.robot_bridge.sim.placements import Placement
 
-from .driver import move_linear, run_skill
+from .executor import Executor
 
 APPROACH_SPEED = 0.25  # m/s, stand-in for the planner's approach from home
 APPROACH_ACCEL = 1.0
@@ -25,19 +27,28 @@ def resolved_waypoints(cell: SimCell, placement: Placement, start: np.ndarray) -
     skill = cell.task.reference_skill(placement)
     nominal = cell.task.pregrasp_pose(placement)
     wps = skill.as_dicts()
-    for wp, rel in zip(wps, skill.relative_poses(nominal)):
+    for wp, rel in zip(wps, skill.relative_poses(nominal), strict=True):
         wp["pose"] = P.compose(start, rel)
     return wps, skill.pick_index, skill.place_start
 
 
-def approach(cell: SimCell, start: np.ndarray) -> None:
-    move_linear(cell, start, APPROACH_SPEED, APPROACH_ACCEL)
+def approach(ex: Executor, start: np.ndarray) -> MotionProgress:
+    return ex.move(start, APPROACH_SPEED, APPROACH_ACCEL)
 
 
-def run_episode(cell: SimCell, task: str, placement: Placement, dx=0.0, dy=0.0, dyaw_deg=0.0, stop: int | None = None) -> dict:
+def episode(cell: SimCell, task: str, placement: Placement, dx=0.0, dy=0.0, dyaw_deg=0.0,
+            stop: int | None = None) -> tuple[dict, MotionProgress]:
+    """Reset, approach the (offset) pre-grasp pose, run the skill's waypoints up to ``stop``: the ground
+    truth afterwards and how the skill's path ended."""
     cell.reset(task, placement)
+    ex = Executor(cell)
     start = offset_pose(cell.pregrasp_pose(), dx, dy, dyaw_deg)
-    approach(cell, start)
+    assert approach(ex, start).state == "done"
     wps, _, _ = resolved_waypoints(cell, placement, start)
-    run_skill(cell, wps, 0, stop)
-    return cell.truth()
+    progress = ex.run(wps[:stop])
+    return cell.truth(), progress
+
+
+def run_episode(cell: SimCell, task: str, placement: Placement, dx=0.0, dy=0.0, dyaw_deg=0.0,
+                stop: int | None = None) -> dict:
+    return episode(cell, task, placement, dx, dy, dyaw_deg, stop)[0]

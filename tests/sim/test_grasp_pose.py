@@ -53,14 +53,12 @@ def test_flat_dimm_is_grasped_across_its_height_not_its_length():
 def test_dropped_cpu_grasp_pose_is_at_its_centre(cell):
     from .test_grasp import _pick
 
-    from .driver import move_linear
-
-    _pick(cell, "cpu", PL.paper8()[1])
-    aside = cell.commanded_tcp_pose()
+    ex = _pick(cell, "cpu", PL.paper8()[1])
+    aside = ex.commanded_pose()
     aside[0] += 0.10  # off the socket (knocked above it, the CPU falls back into its seat)
-    move_linear(cell, aside, 0.2, 1.0)
+    ex.move(aside, 0.2, 1.0)
     cell.knock_out()
-    cell.step(int(1.5 / cell.config.timestep))
+    ex.hold(1.5)
     truth = cell.truth()
     assert truth["component_out_of_seat"] and not truth["component_held"]
     pose, comp = cell.grasp_pose(), truth["component_pose"]

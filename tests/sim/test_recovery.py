@@ -6,8 +6,8 @@ import numpy as np
 from geometry import pose as P
 from services.robot_bridge.sim import placements as PL
 
-from .driver import move_linear, run_skill
 from .episodes import approach, resolved_waypoints
+from .executor import Executor
 
 LIFT = 0.05  # m above the grasp pose: the regrasp's approach and lift
 
@@ -18,33 +18,32 @@ def _above(pose: np.ndarray, dz: float) -> np.ndarray:
     return out
 
 
-def regrasp(cell) -> bool:
-    cell.set_gripper(0.0)
-    cell.step(int(0.8 / cell.config.timestep))
+def regrasp(ex: Executor) -> bool:
+    cell = ex.cell
+    assert ex.gripper(0.0).state == "done"
     grasp = cell.grasp_pose()
-    move_linear(cell, _above(grasp, LIFT), 0.25, 1.0)
-    move_linear(cell, grasp, 0.05, 0.5)
-    cell.set_gripper(1.0)
-    cell.step(int(0.8 / cell.config.timestep))
-    move_linear(cell, _above(grasp, LIFT), 0.05, 0.5)
-    return cell.truth()["component_held"]
+    path = ex.run([dict(pose=_above(grasp, LIFT), speed=0.25, accel=1.0, blend=0.0, gripper=None),
+                   dict(pose=grasp, speed=0.05, accel=0.5, blend=0.0, gripper=1.0),
+                   dict(pose=_above(grasp, LIFT), speed=0.05, accel=0.5, blend=0.0, gripper=None)])
+    return path.state == "done" and cell.truth()["component_held"]
 
 
 def test_cpu_regrasp_after_a_knock_out_in_the_placement_phase(cell):
     placement = PL.paper8()[3]
     cell.reset("cpu", placement)
+    ex = Executor(cell)
     start = cell.pregrasp_pose()
-    approach(cell, start)
+    approach(ex, start)
     wps, _, place_start = resolved_waypoints(cell, placement, start)
-    run_skill(cell, wps, 0, place_start)
-    halfway = P.interpolate(cell.commanded_tcp_pose(), wps[place_start]["pose"], 0.5)
-    move_linear(cell, halfway, 0.25, 2.0)
+    assert ex.run(wps[:place_start]).state == "done"
+    halfway = P.interpolate(ex.commanded_pose(), wps[place_start]["pose"], 0.5)
+    ex.move(halfway, 0.25, 2.0)
     cell.knock_out()
-    cell.step(int(1.0 / cell.config.timestep))
+    ex.hold(1.0)
     dropped = cell.truth()
     assert not dropped["component_held"] and dropped["component_pose"][2] > 0.0  # on the board, not through it
-    assert regrasp(cell)
-    run_skill(cell, wps, place_start)
+    assert regrasp(ex)
+    assert ex.run(wps[place_start:]).state == "done"
     truth = cell.truth()
     assert truth["component_placed"] and not truth["component_held"]
     assert cell.warnings() == {}

@@ -5,7 +5,8 @@ import pytest
 
 from services.robot_bridge.sim import placements as PL
 
-from .episodes import run_episode
+from .episodes import approach, episode, resolved_waypoints, run_episode
+from .executor import Executor
 
 MM = 1e-3
 CI_TEST_PLACEMENTS = 3  # the benchmark script runs 20
@@ -17,14 +18,16 @@ def _success(truth: dict) -> bool:
 
 @pytest.mark.parametrize("index", range(8))
 def test_ram_paper8(cell, index):
-    truth = run_episode(cell, "ram", PL.paper8()[index])
+    truth, path = episode(cell, "ram", PL.paper8()[index])
+    assert path.state == "done", path
     assert _success(truth), truth
     assert cell.warnings() == {}
 
 
 @pytest.mark.parametrize("index", range(8))
 def test_cpu_paper8(cell, index):
-    truth = run_episode(cell, "cpu", PL.paper8()[index])
+    truth, path = episode(cell, "cpu", PL.paper8()[index])
+    assert path.state == "done", path
     assert truth["lever_unlocked"] and truth["bracket_open"], truth
     assert _success(truth), truth
     assert cell.warnings() == {}
@@ -35,7 +38,9 @@ def test_cpu_paper8(cell, index):
 def test_held_out_placements(cell, task, seed):
     placement = PL.sample("test", seed)
     assert PL.split_of(placement) == "test"
-    assert _success(run_episode(cell, task, placement))
+    truth, path = episode(cell, task, placement)
+    assert path.state == "done", path
+    assert _success(truth), truth
 
 
 @pytest.mark.parametrize("dx, dy", [(10 * MM, 0.0), (0.0, 10 * MM)])
@@ -53,15 +58,13 @@ def test_ram_fails_from_off_pregrasp(cell, dx, dy):
 
 
 def test_bracket_is_blocked_while_the_lever_is_locked(cell):
-    from .driver import run_skill
-    from .episodes import approach, resolved_waypoints
-
     placement = PL.paper8()[0]
     cell.reset("cpu", placement)
+    ex = Executor(cell)
     start = cell.pregrasp_pose()
-    approach(cell, start)
+    approach(ex, start)
     wps, _, _ = resolved_waypoints(cell, placement, start)
-    run_skill(cell, wps[:1] + wps[7:19])  # skip the lever: push the bracket, then try to pick
+    ex.run(wps[:1] + wps[7:19])  # skip the lever: push the bracket, then try to pick
     truth = cell.truth()
     assert not truth["lever_unlocked"] and not truth["bracket_open"]
     assert truth["bracket_angle_deg"] < 5.0
@@ -69,15 +72,13 @@ def test_bracket_is_blocked_while_the_lever_is_locked(cell):
 
 
 def test_cpu_is_blocked_by_the_closed_bracket(cell):
-    from .driver import run_skill
-    from .episodes import approach, resolved_waypoints
-
     placement = PL.paper8()[0]
     cell.reset("cpu", placement)
+    ex = Executor(cell)
     start = cell.pregrasp_pose()
-    approach(cell, start)
+    approach(ex, start)
     wps, _, _ = resolved_waypoints(cell, placement, start)
-    run_skill(cell, wps[:7] + wps[15:19])  # unlock the lever, skip the bracket, try to pick
+    ex.run(wps[:7] + wps[15:19])  # unlock the lever, skip the bracket, try to pick
     truth = cell.truth()
     assert truth["lever_unlocked"] and not truth["bracket_open"]
     assert not truth["component_out_of_seat"]
@@ -87,19 +88,17 @@ def test_ram_sideways_pull_jams(cell):
     """Grasped, then dragged across the slot instead of up: the module stays in the slot."""
     import numpy as np
 
-    from .driver import move_linear, run_skill
-    from .episodes import approach, resolved_waypoints
-
     placement = PL.paper8()[0]
     cell.reset("ram", placement)
+    ex = Executor(cell)
     start = cell.pregrasp_pose()
-    approach(cell, start)
+    approach(ex, start)
     wps, _, _ = resolved_waypoints(cell, placement, start)
-    run_skill(cell, wps[:2])
+    assert ex.run(wps[:2]).state == "done"
     side = cell.tcp_pose().copy()
     across = np.array([0.0, 1.0, 0.0])  # slot y axis in the fixture frame
     yaw = np.deg2rad(placement.yaw_deg)
     side[:3] += 0.015 * np.array([-np.sin(yaw), np.cos(yaw), 0.0]) * across[1]
     side[2] += 0.004
-    move_linear(cell, side, 0.02, 0.5)
+    ex.move(side, 0.02, 0.5)
     assert not cell.truth()["component_out_of_seat"]

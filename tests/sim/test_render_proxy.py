@@ -4,11 +4,11 @@ same shape within the grid cell, the same images, and physics untouched."""
 import mujoco
 import numpy as np
 
-from services.robot_bridge.service import reset_sim
 from services.robot_bridge.sim.cell import SimCell
 from services.robot_bridge.sim.config import SimConfig
 from services.robot_bridge.sim.render import COLLISION_GROUP
 from services.robot_bridge.sim.render_proxy import HIDDEN_GROUP, cluster_vertices
+from services.robot_bridge.sim.setup import reset_sim
 
 
 def _sphere(radius: float, n: int) -> tuple[np.ndarray, np.ndarray]:

@@ -6,9 +6,9 @@ import threading
 import mujoco
 import numpy as np
 
-from services.robot_bridge.service import reset_sim
 from services.robot_bridge.sim.cell import SimCell
 from services.robot_bridge.sim.config import SimConfig
+from services.robot_bridge.sim.setup import reset_sim
 
 
 def test_frames_show_the_captured_instant_in_order_while_physics_steps_on():

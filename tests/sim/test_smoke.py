@@ -69,13 +69,23 @@ def test_unreachable_target_is_reported_and_the_arm_holds(cell):
 
 @pytest.mark.parametrize("accel", [0.5, 3.0])
 def test_tracking_lag_is_small(cell, accel):
-    """Velocity feed-forward + gravity compensation: the TCP follows a moving target within mm."""
-    from .driver import move_linear
+    """Velocity feed-forward + gravity compensation: the TCP follows the executor's moving setpoint
+    within mm. At 0.5 m/s, twice the bridge's speed cap (the limit is raised for this test only)."""
+    from services.robot_bridge.motion import MotionLimits
+
+    from .executor import Executor
 
     cell.reset("ram", PL.paper8()[0])
+    ex = Executor(cell, MotionLimits(max_linear_speed=0.5))
     target = cell.tcp_pose()
     target[0] += 0.15
     errors = []
-    move_linear(cell, target, 0.5, accel, on_step=lambda: errors.append(np.linalg.norm(cell.tcp_pose()[:3] - cell.commanded_tcp_pose()[:3])))
+
+    def lag(_):
+        errors.append(np.linalg.norm(cell.tcp_pose()[:3] - cell.commanded_tcp_pose()[:3]))
+
+    path = ex.move(target, 0.5, accel, on_step=lag)
+    assert path.state == "done"
     assert max(errors) < 5e-3
+    ex.hold(0.05)
     assert np.linalg.norm(cell.tcp_pose()[:3] - target[:3]) < 2.5e-3  # 50 ms after the end of the move

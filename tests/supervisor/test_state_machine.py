@@ -2,7 +2,7 @@ from dataclasses import dataclass
 
 import pytest
 
-from schemas.messages import Mode
+from schemas.messages import Mode, SkillFailure
 from services.supervisor.state_machine import (Announce, FinishEpisode, InvokeSkill, LoopConfig, RecordTimeline,
                                                StopArm, SupervisorStateMachine)
 
@@ -159,7 +159,7 @@ def test_corrector_stop_resumes_the_skill():
 def test_other_skill_failures_fail_the_episode_with_a_stop():
     sm = machine()
     in_skill(sm)
-    tr = sm.skill_failed(20.0, "full", "motion_rejected: IK failed", 3)
+    tr = sm.skill_failed(20.0, "full", SkillFailure.MOTION_REJECTED, 3, reason="IK failed")
     assert sm.mode is Mode.FAILED
     assert of(StopArm, tr) == [StopArm(True, "skill failed: motion_rejected: IK failed at waypoint 3")]
 

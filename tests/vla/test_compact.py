@@ -17,11 +17,12 @@ from vla.compact.features import STATE_DIM, crop_window, state_features, token_b
 from vla.compact.model import CompactVLA, CropConfig, ModelConfig, parameter_count
 from vla.data.episode import encode_jpeg
 from vla.compact.train import TrainConfig, chunk_targets, train
-from vla.data.cli import build, record
+from selfvla.record import RecordConfig, record
+from tests.tiny import tiny_cell
+from vla.data.cli import build
 from vla.data.episode import PHASES, list_episodes, read_episode
-from vla.data.recorder import RecordConfig
 
-TINY = RecordConfig(image_width=64, image_height=64, stop_after="approach", noise_m=0.002)
+TINY = RecordConfig(stop_after="approach", noise_m=0.002)
 
 
 def test_state_features_are_continuous_where_the_axis_angle_flips():
@@ -96,7 +97,8 @@ def test_chunk_targets_pad_without_motion_and_keep_the_stop_token():
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("compact")
-    summary = record("ram", 2, tmp / "raw", placements="random", failure_share=0.0, config=TINY, progress=False)
+    summary = record("ram", 2, tmp / "raw", placements="random", failure_share=0.0, config=TINY, cell_config=tiny_cell(),
+                     progress=False)
     built = build([str(tmp / "raw")], str(tmp / "ds"), hz=[10], kinds=["planner", "e2e"])
     out = tmp / "planner.pt"
     result = train("planner", [tmp / "ds" / "planner_10hz"], out, 10.0, ModelConfig(image_size=32),

@@ -1,4 +1,4 @@
-"""The compact vision-language-action model (DESIGN.md section 9's recipe).
+"""The compact vision-language-action model (the recipe in docs/architecture.md, "Policies").
 
 Per view (each camera, and optional full-resolution crops of one) a 4-layer CNN over RGB + two
 coordinate channels; its features are spatial-softmax keypoints (where things are) beside global

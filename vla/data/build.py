@@ -1,4 +1,4 @@
-"""The paper's datasets from raw recordings (DESIGN.md section 7), as pure functions over episodes.
+"""The paper's datasets from raw recordings (docs/architecture.md, "Datasets"), as pure functions over episodes.
 
 - planner: each approach segment + the stop action;
 - corrector: each correction segment that ended holding the component, and each skill pick-and-lift
@@ -61,7 +61,7 @@ def correction_segments(episode: Episode) -> list[tuple[int, int]]:
     """The correction segments that ended holding the component (the recorder notes it at each
     corrector stop token from the cell's ground truth: a data-curation label no policy sees)."""
     found = phase_segments(episode, "correction")
-    held = episode.meta.get("correction_held")
+    held = episode.privileged.get("correction_held")
     if held is None:  # recorded before the label existed
         return found
     return [s for s, ok in zip(found, held) if ok]
@@ -83,7 +83,7 @@ def with_stop(episode: Episode, n: int = STOP_FRAMES) -> Episode:
 
 # Trailing frames already this close to where the segment ends (m, rad) are stop frames too: the
 # operator stops within ~1 mm, a camera cannot tell 1 mm from 2, and "final precision is set by the
-# stop label's threshold" (DESIGN.md section 9).
+# stop label's threshold" (docs/architecture.md, "Datasets").
 STOP_RADIUS = (0.0015, 0.026)
 
 

@@ -1,12 +1,16 @@
 """One episode on disk: ``frames.npz`` (per-frame arrays), ``images.npz`` (JPEG bytes per camera,
-concatenated, with offsets) and ``meta.json``. Written to a temporary directory first and moved into
+concatenated, with offsets, exactly as the bridge published them), ``meta.json``, ``bus.msgpack`` (the
+episode's other bus messages as they were on the wire: mode announcements, servo chunks, paths, stop
+tokens, skill status, drop events, refusals, the report) and ``privileged.json`` (labels from the
+simulation's ground truth, for data curation only: no policy input is ever made from them). Written to a temporary directory first and moved into
 place with ``os.replace``, so a directory named ``episode_NNNNNN`` is always complete.
 
 Frame arrays (N frames):
   t (N,) s | joints (N, 6) rad | tcp (N, 6) UR pose | gripper_width (N,) m | gripper_command (N,) 0..1
   cmd_pose (N, 6) commanded TCP pose (servo reference or path setpoint) | action (N, 7) [base-frame
   commanded motion to the next frame, delta_between(cmd_pose[k], cmd_pose[k+1]),
-  gripper command] | phase (N,) int8 (PHASES) | segment (N,) int8 (SEGMENTS: skill path segment).
+  gripper command] | phase (N,) int8 (PHASES) | segment (N,) int8 (SEGMENTS: skill path segment) |
+  obs_seq (N,) the bridge's observation sequence number | epoch (N,) the control epoch of the state.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
+import msgpack
 import numpy as np
 
 from .errors import DataError
@@ -26,7 +31,10 @@ from .errors import DataError
 PHASES = ("approach", "skill", "correction", "resume")
 SEGMENTS = ("none", "pick", "lift", "place")
 CAMERAS = ("wrist", "side")
-FRAME_KEYS = ("t", "joints", "tcp", "gripper_width", "gripper_command", "cmd_pose", "action", "phase", "segment")
+FRAME_KEYS = ("t", "joints", "tcp", "gripper_width", "gripper_command", "cmd_pose", "action", "phase", "segment",
+              "obs_seq", "epoch")
+PRIVILEGED_NOTE = ("privileged: simulation ground truth, for data curation and evaluation only; "
+                   "never a policy input")
 _EPISODE_DIR = re.compile(r"^episode_(\d{6})$")
 
 
@@ -35,6 +43,10 @@ class Episode:
     frames: dict[str, np.ndarray]  # FRAME_KEYS -> (N, ...) arrays
     images: dict[str, list[bytes]]  # camera -> N JPEG images
     meta: dict = field(default_factory=dict)
+    # Simulation ground-truth labels for curation (e.g. whether each correction ended holding the part).
+    privileged: dict = field(default_factory=dict)
+    # (key relative to the cell root, wire payload) of the episode's other bus messages, in arrival order.
+    bus: list[tuple[str, bytes]] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.frames["t"])
@@ -43,7 +55,8 @@ class Episode:
         """The frames at ``index`` (int array), same meta."""
         index = np.asarray(index, dtype=int)
         return Episode({k: v[index] for k, v in self.frames.items()},
-                       {c: [imgs[i] for i in index] for c, imgs in self.images.items()}, dict(self.meta))
+                       {c: [imgs[i] for i in index] for c, imgs in self.images.items()}, dict(self.meta),
+                       dict(self.privileged))
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
@@ -88,16 +101,27 @@ def write_episode(root: Path, index: int, episode: Episode) -> Path:
         packed[f"{cam}_jpeg"] = np.frombuffer(b"".join(imgs), dtype=np.uint8)
     np.savez(tmp / "images.npz", **packed)
     (tmp / "meta.json").write_text(json.dumps(episode.meta, indent=2) + "\n", encoding="utf-8")
+    if episode.privileged:
+        (tmp / "privileged.json").write_text(json.dumps(
+            {"note": PRIVILEGED_NOTE, **episode.privileged}, indent=2) + "\n", encoding="utf-8")
+    if episode.bus:
+        (tmp / "bus.msgpack").write_bytes(msgpack.packb([[k, v] for k, v in episode.bus], use_bin_type=True))
     if final.exists():
         shutil.rmtree(final)
     os.replace(tmp, final)
     return final
 
 
-def read_episode(path: Path, images: bool = True) -> Episode:
+def read_episode(path: Path, images: bool = True, bus: bool = False) -> Episode:
     path = Path(path)
     try:
         meta = json.loads((path / "meta.json").read_text(encoding="utf-8"))
+        privileged_file = path / "privileged.json"
+        privileged = json.loads(privileged_file.read_text(encoding="utf-8")) if privileged_file.exists() else {}
+        privileged.pop("note", None)
+        messages: list[tuple[str, bytes]] = []
+        if bus and (path / "bus.msgpack").exists():
+            messages = [(k, v) for k, v in msgpack.unpackb((path / "bus.msgpack").read_bytes(), raw=False)]
         with np.load(path / "frames.npz") as f:
             frames = {k: f[k] for k in f.files}
         imgs: dict[str, list[bytes]] = {}
@@ -108,7 +132,7 @@ def read_episode(path: Path, images: bool = True) -> Episode:
                     imgs[cam] = [flat[a:b] for a, b in zip(off[:-1], off[1:])]
     except (OSError, KeyError, ValueError) as exc:
         raise DataError(f"{path}: cannot read episode: {exc}") from None
-    return Episode(frames, imgs, meta)
+    return Episode(frames, imgs, meta, privileged, messages)
 
 
 def remove_stale_temporaries(root: Path) -> None:

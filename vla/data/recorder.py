@@ -1,134 +1,214 @@
-"""Full demonstrations in the simulated cell, in process: the scripted operator (privileged planner
-and corrector) and the skill engine's state machine drive :class:`BridgeCore` exactly as they would
-over the bus, and a frame (both cameras, state, phase) is taken at every observation tick (30 Hz).
+"""Episodes written from what is on the bus: the recorder observes the live cell, it never drives it.
 
-Episode: approach (planner, to its stop token) -> skill (full path from where the planner stopped)
--> done; or, with an induced grasp failure, the skill's grasp check fails at pick-up -> correction
-(scripted corrector regrasps and lifts, to its stop token) -> resume (the placement path).
+:class:`BusRecorder` subscribes, on any Zenoh session (an in-process cell's, or a client's of a
+running sim or real cell), to the observations the policies receive, the mode announcements, the
+commands, stop tokens, skill status, drop events and episode reports, and keeps them in arrival
+order. :func:`assemble_episode` (pure, no Zenoh) turns one episode's messages into an
+:class:`~vla.data.episode.Episode`:
+
+- a frame per observation on ``robot/obs`` whose state carries one of the episode's active epochs, or
+  that a policy answered under one, with its JPEG bytes as published;
+- the phase of a frame is the supervisor's mode of that epoch (planner -> approach, corrector ->
+  correction, skill -> skill, or resume once a correction came before it in the episode);
+- the segment is the skill engine's running segment (``skills/status``);
+- the action labels are increments of the commanded pose the bridge reports in each state.
+
+Ground truth (``sim/truth``, simulation only) gives curation labels only, kept apart in
+``Episode.privileged``: whether each correction ended holding the part, whether the part was placed.
 """
 
 from __future__ import annotations
 
+import threading
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Literal
-from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from geometry import pose as P
-from schemas.messages import (CameraImage, DropMonitorCommand, Mode, ModeAnnouncement, Observation, PathCommand,
-                              ServoChunk, StopCommand)
-from services.common.config import Frozen, load_config
-from services.robot_bridge.core import BridgeCore, CommandRefused
-from services.robot_bridge.motion import MotionLimits
-from services.robot_bridge.service import BridgeConfig, camera_images, truth_message
-from services.robot_bridge.sim.knockout import TransportKnockOut
-from services.skills.execution import SendPath, SetDropMonitor, SkillExecution, StopArm
-from services.skills.library import Skill, load_library
-from vla.backends.scripted import ScriptedConfig, ScriptedCorrector, ScriptedPlanner
-from vla.backends.scripted_motion import error
-from vla.runtime import ChunkRunner, RuntimeConfig
+from schemas import codec
+from schemas.errors import DecodeError
+from schemas.keys import Keys
+from schemas.messages import (EpisodeReport, GroundTruth, Message, Mode, ModeAnnouncement, Observation, ServoChunk,
+                              SkillStatus, StopTokenEvent)
 
-from .episode import CAMERAS, PHASES, SEGMENTS, Episode, encode_jpeg
+from .episode import PHASES, SEGMENTS, Episode
 from .errors import DataError
 
-import services.skills as _skills_pkg
-
-LIBRARY_DIR = Path(_skills_pkg.__file__).resolve().parent / "library"
-INSTRUCTIONS = {"cpu": "extract the CPU from the socket", "ram": "remove the RAM module from the slot"}
-# A valid JPEG standing in for the camera images in the scripted operator's observations: it reads
-# only state and ground truth, so rendering is done once per frame, for the recording.
-_PLACEHOLDER_JPEG = encode_jpeg(np.zeros((8, 8, 3), np.uint8), 50)
+# What the recorder listens to, besides the observations: (Keys property, schema).
+OBSERVED_KEYS: tuple[str, ...] = (
+    "supervisor_mode", "cmd_servo", "cmd_path", "cmd_gripper", "cmd_stop", "cmd_drop_monitor", "planner_stop",
+    "corrector_stop", "skills_status", "event_drop", "event_rejected", "supervisor_status", "sim_truth")
+_ACTIVE = (Mode.PLANNER, Mode.SKILL, Mode.CORRECTOR)
 
 
-class RecordConfig(Frozen):
-    # Frame rate of the recording (Hz): the bridge's observation rate.
-    fps: float = 30.0
-    # Recorded image size (pixels), both cameras.
-    image_width: int = 256
-    image_height: int = 256
-    # JPEG quality of the stored images (OpenCV 0-100).
-    jpeg_quality: int = 95
-    # An episode still running after this much robot time ends unsuccessful (s).
-    max_time_s: float = 120.0
-    # Where an episode's induced failure strikes: "pickup" (the skill's grasp fails as the component
-    # leaves its seat), "transport" (the part is knocked out of the fingers in the transport, as
-    # ``selfvla demo --knock-out`` does, and falls onto the board), "mixed" (the two in turn).
-    failure_kind: Literal["pickup", "transport", "mixed"] = "pickup"
-    # Corrections allowed per episode (the supervisor's max_corrector_attempts).
-    max_corrections: int = 1
-    # Human-like variation of the operator per episode: speed scale range, wander amplitude range (m).
-    speed_scale: tuple[float, float] = (0.8, 1.2)
-    wander_m: tuple[float, float] = (0.004, 0.015)
-    # Operator's DART-style execution noise (m, per-step std; ScriptedConfig.noise_m).
-    noise_m: float = 0.0
-    # ...and its yaw noise (rad, per-step std; ScriptedConfig.noise_rad).
-    noise_rad: float = 0.0
-    # Operator's angular speed in the last 2 cm (rad/s, ScriptedConfig.fine_angular_speed; None: its
-    # angular speed), scaled per episode like its speed.
-    fine_angular_speed: float | None = None
-    # Operator's kicks near the goal (ScriptedConfig.kick_m, kick_rad, kick_probability).
-    kick_m: float = 0.0
-    kick_rad: float = 0.0
-    kick_probability: float = 0.0
-    # End the episode early: "approach" at the planner's stop token (all a planner dataset needs),
-    # "correction" at the corrector's stop token (skips the resumed placement); "end" records it all.
-    stop_after: Literal["end", "approach", "correction"] = "end"
-    # Overrides of the bridge's motion limits (fields of MotionLimits), on top of the cell config's.
-    limits: dict[str, float] = {}
-    # Expert takeover (HG-DAgger): a learned planner checkpoint drives the approach first, seeing only
-    # what the bridge publishes; the operator takes over when it emits its stop token or after a time
-    # drawn from takeover_after_s (s), and only the operator's part is recorded. The demonstrations then
-    # start where the learned policy goes wrong (hovering a few mm or degrees off, stopping too early).
-    takeover_checkpoint: str | None = None
-    takeover_after_s: tuple[float, float] = (2.0, 12.0)
+@dataclass(frozen=True)
+class BusMessage:
+    key: str  # relative to the cell root, e.g. "robot/obs"
+    payload: bytes  # as it was on the wire
+    message: Message
 
 
-@dataclass
-class EpisodeSpec:
-    task: str
-    placement: object  # services.robot_bridge.sim.placements.Placement
-    split: str
-    seed: int
-    grasp_failure: bool
-    failure_kind: Literal["pickup", "transport"] = "pickup"
+class BusRecorder:
+    """Keeps every observed message of the cell, decoded and raw, until :meth:`take`."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys):
+        self.keys = keys
+        self._root = keys.supervisor_mode.rsplit("supervisor/mode", 1)[0]
+        self._lock = threading.Lock()
+        self._messages: list[BusMessage] = []
+        self.undecodable = 0
+        self._subscribers = [session.declare_subscriber(keys.robot_obs, self._on_sample)]
+        self._subscribers += [session.declare_subscriber(getattr(keys, name), self._on_sample)
+                              for name in OBSERVED_KEYS]
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
+        try:
+            message = codec.decode(payload)
+        except DecodeError:
+            self.undecodable += 1  # counted; a stray payload never becomes a frame
+            return
+        with self._lock:
+            self._messages.append(BusMessage(str(sample.key_expr)[len(self._root):], payload, message))
+
+    def snapshot(self) -> list[BusMessage]:
+        with self._lock:
+            return list(self._messages)
+
+    def take(self) -> list[BusMessage]:
+        """Everything observed so far; the recorder starts afresh."""
+        with self._lock:
+            taken, self._messages = self._messages, []
+        return taken
+
+    def close(self) -> None:
+        for s in self._subscribers:
+            s.undeclare()
 
 
-def skill_for(task: str, library_dir: Path = LIBRARY_DIR) -> Skill:
-    skills = [s for s in load_library(library_dir).values() if s.task == task]
-    if len(skills) != 1:
-        raise DataError(f"expected one skill for task {task!r} in {library_dir}, found {len(skills)}")
-    return skills[0]
+# --- assembly (pure) -------------------------------------------------------------------------------
 
 
-class _Frames:
-    """Accumulates per-frame values; ``episode()`` turns them into arrays with actions."""
+def episode_report(messages: Iterable[BusMessage], episode_id: str) -> EpisodeReport | None:
+    for m in messages:
+        if isinstance(m.message, EpisodeReport) and m.message.episode_id == episode_id:
+            return m.message
+    return None
 
-    def __init__(self):
-        self.rows: dict[str, list] = {k: [] for k in ("t", "joints", "tcp", "gripper_width", "gripper_command",
-                                                      "cmd_pose", "phase", "segment")}
-        self.images: dict[str, list[bytes]] = {c: [] for c in CAMERAS}
 
-    def add(self, cell, commanded: np.ndarray | None, phase: str, segment: str, config: RecordConfig) -> None:
-        r = self.rows
-        r["t"].append(cell.time)
-        r["joints"].append(cell.joint_positions())
-        r["tcp"].append(cell.tcp_pose())
-        r["gripper_width"].append(cell.gripper_width())
-        r["gripper_command"].append(cell.gripper_command())
-        # What was commanded (a servo chunk's reference, or the path setpoint), not the tracking filter's
-        # output: the labels are the operator's intent, as a teleoperator's recorded commands are.
-        r["cmd_pose"].append(cell.commanded_tcp_pose() if commanded is None else commanded)
-        r["phase"].append(PHASES.index(phase))
-        r["segment"].append(SEGMENTS.index(segment))
-        for cam in CAMERAS:
-            rgb = cell.render(cam, config.image_width, config.image_height)
-            self.images[cam].append(encode_jpeg(rgb, config.jpeg_quality))
+def assemble_episode(messages: list[BusMessage], episode_id: str, meta: dict | None = None) -> Episode:
+    """The episode ``episode_id`` from the messages a :class:`BusRecorder` kept (arrival order)."""
+    announcements = _announcements(messages, episode_id)
+    if not announcements:
+        raise DataError(f"no mode announcement of episode {episode_id} was observed")
+    report = episode_report(messages, episode_id)
+    if report is None:
+        raise DataError(f"no report of episode {episode_id} was observed")
+    phase_of = _phases(announcements)
+    framed = _frames(messages, phase_of)
+    if not framed:
+        raise DataError(f"episode {episode_id} has no observation in its active modes")
+    observations = [obs for obs, _ in framed]
+    statuses = [m.message for m in messages
+                if isinstance(m.message, SkillStatus) and m.message.episode_id == episode_id]
+    frames = _frame_arrays(framed, phase_of, statuses, announcements)
+    cameras = [img.camera for img in observations[0].images]
+    images = {c: [next(i.jpeg for i in obs.images if i.camera == c) for obs in observations] for c in cameras}
+    first = announcements[min(announcements)]
+    phases = frames["phase"]
+    out_meta = {
+        "episode_id": episode_id, "task": report.task, "instruction": first.instruction,
+        "fps": _rate(frames["t"]), "frames": int(len(phases)),
+        "image_size": [observations[0].images[0].height, observations[0].images[0].width], "cameras": cameras,
+        "corrections": report.corrector_attempts,
+        "phase_counts": {name: int(np.sum(phases == i)) for i, name in enumerate(PHASES)},
+        "ended_because": report.ended_because, "duration_s": round(report.duration_s, 4),
+        "report": report.model_dump(mode="json"), **(meta or {}),
+    }
+    bus = [(m.key, m.payload) for m in messages if not isinstance(m.message, (Observation, GroundTruth))
+           and _belongs(m.message, episode_id, announcements)]
+    t_end = report.timeline[-1].t_start if report.timeline else float("inf")
+    return Episode(frames, images, out_meta, _privileged(messages, announcements, t_end), bus)
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        f = {k: np.asarray(v, dtype=np.int8 if k in ("phase", "segment") else np.float64) for k, v in self.rows.items()}
-        f["action"] = actions_from(f["cmd_pose"], f["gripper_command"])
-        return f
+
+def _announcements(messages: list[BusMessage], episode_id: str) -> dict[int, ModeAnnouncement]:
+    """The episode's announcements by epoch (re-announcements of an epoch are one)."""
+    found: dict[int, ModeAnnouncement] = {}
+    for m in messages:
+        a = m.message
+        if isinstance(a, ModeAnnouncement) and a.episode_id == episode_id and a.epoch not in found:
+            found[a.epoch] = a
+    return found
+
+
+def _phases(announcements: dict[int, ModeAnnouncement]) -> dict[int, str]:
+    """Epoch -> phase label, for the epochs of active modes."""
+    phase_of, corrected = {}, False
+    for epoch in sorted(announcements):
+        mode = announcements[epoch].mode
+        if mode is Mode.CORRECTOR:
+            corrected = True
+        if mode in _ACTIVE:
+            phase_of[epoch] = {Mode.PLANNER: "approach", Mode.CORRECTOR: "correction"}.get(
+                mode, "resume" if corrected else "skill")
+    return phase_of
+
+
+def _frames(messages: list[BusMessage], phase_of: dict[int, str]) -> list[tuple[Observation, int]]:
+    """(observation, epoch of its phase), by sequence number: the observations taken under the
+    episode's active epochs, and those a policy answered under one. An observation a policy answered
+    belongs to that policy's epoch: its first is often taken just before the bridge applied the
+    announcement that gave the policy control (under the mode before, or the idle one)."""
+    answered = {m.message.obs_seq: m.message.epoch for m in messages
+                if isinstance(m.message, (ServoChunk, StopTokenEvent)) and m.message.epoch in phase_of}
+    by_seq: dict[int, tuple[Observation, int]] = {}
+    for m in messages:
+        obs = m.message
+        if not isinstance(obs, Observation):
+            continue
+        epoch = answered.get(obs.seq, obs.state.epoch if obs.state.epoch in phase_of else None)
+        if epoch is not None:
+            by_seq.setdefault(obs.seq, (obs, epoch))
+    # epochs only grow: an observation taken after one a newer epoch's policy acted on (the bridge had
+    # not applied that announcement yet) is of the newer epoch too
+    framed, newest = [], 0
+    for seq in sorted(by_seq):
+        obs, epoch = by_seq[seq]
+        newest = max(newest, epoch)
+        framed.append((obs, newest))
+    return framed
+
+
+def _frame_arrays(framed: list[tuple[Observation, int]], phase_of: dict[int, str], statuses: list[SkillStatus],
+                  announcements: dict[int, ModeAnnouncement]) -> dict[str, np.ndarray]:
+    states = [o.state for o, _ in framed]
+    epochs = [e for _, e in framed]
+    cmd = np.array([s.commanded_tcp_pose if s.commanded_tcp_pose is not None else s.tcp_pose for s in states])
+    gripper_command = np.array([s.gripper_command for s in states])
+    segments = [_segment_at(s.t, statuses) if announcements[e].mode is Mode.SKILL else "none"
+                for s, e in zip(states, epochs)]
+    return {
+        "t": np.array([s.t for s in states]), "joints": np.array([s.joints for s in states]),
+        "tcp": np.array([s.tcp_pose for s in states]), "gripper_width": np.array([s.gripper_width for s in states]),
+        "gripper_command": gripper_command, "cmd_pose": cmd, "action": actions_from(cmd, gripper_command),
+        "phase": np.array([PHASES.index(phase_of[e]) for e in epochs], dtype=np.int8),
+        "segment": np.array([SEGMENTS.index(g) for g in segments], dtype=np.int8),
+        "obs_seq": np.array([o.seq for o, _ in framed], dtype=np.int64),
+        "epoch": np.array(epochs, dtype=np.int64),
+    }
+
+
+def _segment_at(t: float, statuses: list[SkillStatus]) -> str:
+    """The skill engine's running segment at robot time ``t``: its last status at or before ``t``."""
+    latest = None
+    for status in statuses:
+        if status.t <= t + 1e-9:
+            latest = status
+    if latest is None or latest.state in ("done", "failed"):
+        return "none"
+    return latest.segment
 
 
 def actions_from(cmd_pose: np.ndarray, gripper_command: np.ndarray) -> np.ndarray:
@@ -147,229 +227,40 @@ def actions_from(cmd_pose: np.ndarray, gripper_command: np.ndarray) -> np.ndarra
     return out
 
 
-class EpisodeRecorder:
-    """Owns one SimCell and records episodes in it, one after another."""
-
-    def __init__(self, config: RecordConfig = RecordConfig(), cell_config: str | None = None):
-        """``cell_config``: the cell config file whose robot_bridge section (core, limits, sim) the
-        recording uses, as the bridge would (None: the built-in defaults)."""
-        from services.robot_bridge.sim.cell import SimCell
-        from services.robot_bridge.sim.config import SimConfig
-
-        bridge = load_config(cell_config).section("robot_bridge", BridgeConfig)
-        self.config = config
-        self.cell = SimCell(SimConfig(**bridge.sim))
-        core = bridge.core.model_copy(update={"dt": self.cell.config.timestep, "obs_hz": config.fps})
-        self.core = BridgeCore(core, self.cell, MotionLimits(**{**bridge.limits, **config.limits}))
-        self.runtime = RuntimeConfig()
-        self.cameras = bridge.cameras
-        self.knockout_transport_m = bridge.knock_out_transport_m
-        self.learner = None
-        if config.takeover_checkpoint is not None:
-            from vla.backends.torch_policy import TorchBackend
-            from vla.checkpoints import resolve_checkpoint
-
-            backend = TorchBackend(resolve_checkpoint(config.takeover_checkpoint), "planner", self.runtime.rate_hz)
-            self.learner = ChunkRunner(backend, self.runtime)
-
-    def close(self) -> None:
-        self.cell.close()
-
-    def record(self, spec: EpisodeSpec, skill: Skill | None = None) -> Episode:
-        return _Run(self, spec, skill or skill_for(spec.task)).run()
+def _rate(t: np.ndarray) -> float:
+    """The frame rate of the observation stream, in whole Hz (the bridge's obs_hz: 30 Hz on the 2 ms
+    physics grid comes as 32 and 34 ms periods)."""
+    if len(t) < 2 or t[-1] <= t[0]:
+        raise DataError("an episode needs two observations at different times to know its frame rate")
+    return float(round((len(t) - 1) / float(t[-1] - t[0])))
 
 
-class _Run:
-    def __init__(self, rec: EpisodeRecorder, spec: EpisodeSpec, skill: Skill):
-        self.rec, self.spec, self.skill = rec, spec, skill
-        self.cell, self.core, self.config = rec.cell, rec.core, rec.config
-        rng = np.random.default_rng(spec.seed)
-        scale = rng.uniform(*self.config.speed_scale)
-        base = ScriptedConfig()
-        fine_turn = self.config.fine_angular_speed
-        op = ScriptedConfig(speed=base.speed * scale, angular_speed=base.angular_speed * scale,
-                            wander_m=rng.uniform(*self.config.wander_m), noise_m=self.config.noise_m,
-                            noise_rad=self.config.noise_rad, seed=spec.seed,
-                            fine_angular_speed=None if fine_turn is None else fine_turn * scale,
-                            kick_m=self.config.kick_m, kick_rad=self.config.kick_rad,
-                            kick_probability=self.config.kick_probability,
-                            step_dt=1.0 / rec.runtime.rate_hz, chunk_steps=rec.runtime.execute_steps)
-        self.planner = ChunkRunner(ScriptedPlanner(op), rec.runtime)
-        self.corrector = ChunkRunner(ScriptedCorrector(op), rec.runtime)
-        self.frames = _Frames()
-        self.epoch = max(self.core.authority.epoch, 0)  # epochs only grow over the cell's life
-        self.phase = "approach"
-        self.policy: ChunkRunner | None = None
-        self.controller = ""
-        self.execution: SkillExecution | None = None
-        self.corrections = 0
-        self.correction_held: list[bool] = []  # at each corrector stop token (ground truth, for curation)
-        self.transport_knockout = TransportKnockOut(rec.knockout_transport_m)
-        self.ended = ""
-        self.obs_seq = self.truth_seq = 0
-        self.next_infer_t = 0.0
-        self.instruction = INSTRUCTIONS[spec.task]
-        # With a learned planner first (takeover), frames are taken only once the operator has control.
-        self.recording = rec.learner is None
-        self.takeover_at = float(rng.uniform(*self.config.takeover_after_s))
-        self.takeover: dict = {}
+def _belongs(message: Message, episode_id: str, announcements: dict[int, ModeAnnouncement]) -> bool:
+    if isinstance(message, ModeAnnouncement):
+        return message.episode_id == episode_id
+    if isinstance(message, (SkillStatus, EpisodeReport)):
+        return message.episode_id == episode_id
+    epoch = getattr(message, "epoch", None)
+    return epoch is None or epoch in announcements
 
-    # --- control hand-overs ----------------------------------------------------------------------
 
-    def announce(self, mode: Mode, controller: str) -> None:
-        self.epoch += 1
-        self.controller = controller
-        self.core.update_mode(ModeAnnouncement(mode=mode, epoch=self.epoch, controller=controller, t=self.cell.time))
-
-    def give_to_policy(self, runner: ChunkRunner, mode: Mode, name: str, phase: str) -> None:
-        self.announce(mode, name)
-        self.policy, self.phase = runner, phase
-        runner.start(self.spec.task, self.instruction, self.cell.time)
-        self.next_infer_t = self.cell.time
-
-    def start_skill(self, run: str) -> None:
-        self.announce(Mode.SKILL, "skills")
-        self.policy = None
-        self.phase = "skill" if run == "full" else "resume"
-        tcp = self.cell.tcp_pose() if run == "full" else None
-        self.execution = SkillExecution(self.skill, run, tcp)
-        self.perform(self.execution.start())
-
-    # --- the loop --------------------------------------------------------------------------------
-
-    def run(self) -> Episode:
-        self.cell.reset(self.spec.task, self.spec.placement)
-        self.core.reset_robot()
-        t0 = self.cell.time
-        self.give_to_policy(self.rec.learner or self.planner, Mode.PLANNER, "planner", "approach")
-        while not self.ended:
-            out = self.core.step()
-            knockout = self.transport_knockout
-            if knockout.pending and knockout.due(self.core.monitor.armed, self.cell.tcp_pose()[:3]):
-                self.cell.knock_out()
-            if self.execution is not None:
-                for progress in out.progress:
-                    self.perform(self.execution.on_progress(progress))
-                if out.state is not None:
-                    self.perform(self.execution.on_state(out.state))
-                if out.drop is not None:
-                    self.perform(self.execution.on_drop(out.drop))
-                self.after_skill_update()
-            if out.obs_due and not self.ended and self.recording:
-                segment = self.execution.current.phase if self.execution is not None and self.execution.active else "none"
-                self.frames.add(self.cell, self.core.executor.commanded_pose(), self.phase, segment, self.config)
-            if self.policy is not None and self.policy is self.rec.learner and self.policy_due():
-                self.learner_tick(t0)
-            elif self.policy is not None and self.policy_due():
-                self.policy_tick()
-            if self.cell.time - t0 > self.config.max_time_s and not self.ended:
-                self.ended = "time limit"
-        return self.episode(t0)
-
-    def policy_due(self) -> bool:
-        """Like the runtime: once the executed part of the last chunk has run out, or the arm rests."""
-        if self.policy.stopped:
-            return False
-        return self.cell.time + 1e-6 >= self.next_infer_t or not self.core.moving
-
-    def policy_tick(self) -> None:
-        self.truth_seq += 1
-        self.policy.backend.observe_truth(truth_message(self.cell, self.truth_seq))
-        self.obs_seq += 1
-        obs = Observation(t=self.cell.time, seq=self.obs_seq, state=self.core.state(),
-                          images=[CameraImage(camera="wrist", width=8, height=8, jpeg=_PLACEHOLDER_JPEG)])
-        decision = self.policy.act(obs)
-        if decision.stop and self.phase == "correction":
-            self.correction_held.append(bool(self.cell.truth()["component_held"]))
-        if decision.stop and self.config.stop_after in ("approach", "correction") and self.phase == self.config.stop_after:
-            self.ended = f"stopped after {self.phase}"
-        elif decision.stop:
-            if self.phase == "approach" and self.spec.grasp_failure and self.spec.failure_kind == "transport":
-                self.transport_knockout.schedule()
-            elif self.phase == "approach" and self.spec.grasp_failure:
-                self.cell.induce_grasp_failure()
-            self.start_skill("full" if self.phase == "approach" else "resume")
-        elif decision.steps is not None:
-            self.next_infer_t = self.cell.time + len(decision.steps) * self.policy.step_dt
-            self.core.servo(ServoChunk(source=self.controller, epoch=self.epoch, obs_seq=obs.seq,
-                                       dt=self.policy.step_dt, steps=decision.steps.tolist()))
-
-    def learner_tick(self, t0: float) -> None:
-        """The learned planner's inference on what the bridge would publish; the operator takes over at
-        its stop token or once the drawn time has passed."""
-        self.obs_seq += 1
-        obs = Observation(t=self.cell.time, seq=self.obs_seq, state=self.core.state(),
-                          images=camera_images(self.cell, self.rec.cameras))
-        decision = self.policy.act(obs)
-        because = "stop" if decision.stop else "time" if self.cell.time - t0 >= self.takeover_at else ""
-        if because:
-            pos, rot = error(self.cell.tcp_pose(), np.asarray(self.cell.pregrasp_pose()))
-            self.takeover = {"because": because, "t_s": round(self.cell.time - t0, 3),
-                             "error_mm": round(pos * 1000.0, 2), "error_deg": round(float(np.rad2deg(rot)), 2),
-                             "checkpoint": self.config.takeover_checkpoint}
-            self.recording = True
-            self.give_to_policy(self.planner, Mode.PLANNER, "planner", "approach")
-            # the first frame is the state taken over: the operator may stop at once (the learned
-            # policy stopped within its tolerance), and that is a stop example too
-            self.frames.add(self.cell, self.core.executor.commanded_pose(), self.phase, "none", self.config)
-        elif decision.steps is not None:
-            self.next_infer_t = self.cell.time + len(decision.steps) * self.policy.step_dt
-            try:
-                self.core.servo(ServoChunk(source=self.controller, epoch=self.epoch, obs_seq=obs.seq,
-                                           dt=self.policy.step_dt, steps=decision.steps.tolist()))
-            except CommandRefused:
-                self.next_infer_t = self.cell.time  # an out-of-limits chunk moves nothing: infer again
-
-    def perform(self, actions) -> None:
-        try:
-            self._perform(actions)
-        except CommandRefused as exc:
-            raise DataError(f"the bridge refused the skill's command ({exc}); the skill library and the "
-                            "bridge's motion limits disagree (RecordConfig.limits overrides the limits)") from None
-
-    def _perform(self, actions) -> None:
-        for a in actions:
-            if isinstance(a, SendPath):
-                self.core.path(PathCommand(source="skills", epoch=self.epoch, path_id=a.path_id,
-                                           waypoints=list(a.waypoints)))
-            elif isinstance(a, SetDropMonitor):
-                self.core.drop_monitor(DropMonitorCommand(source="skills", epoch=self.epoch, armed=a.armed))
-            elif isinstance(a, StopArm):
-                self.core.stop(StopCommand(source="skills", epoch=self.epoch, reason=a.reason[:200]))
-
-    def after_skill_update(self) -> None:
-        ex = self.execution
-        if ex.state == "done":
-            self.ended = "skill done"
-        elif ex.state == "failed":
-            self.execution = None
-            correctable = ex.reason in ("grasp_failed", "dropped")
-            if correctable and self.corrections < self.config.max_corrections:
-                self.corrections += 1
-                self.give_to_policy(self.corrector, Mode.CORRECTOR, "corrector", "correction")
-            else:
-                self.ended = f"skill failed: {ex.reason}"
-
-    def episode(self, t0: float) -> Episode:
-        frames = self.frames.arrays()
-        if len(frames["t"]) == 0:
-            raise DataError("episode recorded no frames")
-        truth = self.cell.truth()
-        phases = frames["phase"]
-        p = self.spec.placement
-        meta = {
-            "task": self.spec.task, "instruction": self.instruction,
-            "placement": {"x": p.x, "y": p.y, "yaw_deg": p.yaw_deg, "split": self.spec.split},
-            "seed": self.spec.seed, "fps": self.config.fps, "frames": int(len(phases)),
-            "image_size": [self.config.image_height, self.config.image_width], "cameras": list(CAMERAS),
-            "grasp_failure_induced": self.spec.grasp_failure, "corrections": self.corrections,
-            "failure_kind": self.spec.failure_kind if self.spec.grasp_failure else None,
-            "correction_held": self.correction_held,
-            "phase_counts": {name: int(np.sum(phases == i)) for i, name in enumerate(PHASES)},
-            "ended_because": self.ended, "duration_s": round(self.cell.time - t0, 4),
-            "success": bool(truth.get("component_placed", False)),
-            "truth_flags": {k: bool(v) for k, v in truth.items() if isinstance(v, (bool, np.bool_))},
-        }
-        if self.takeover:
-            meta["takeover"] = self.takeover
-        return Episode(frames, self.frames.images, meta)
+def _privileged(messages: list[BusMessage], announcements: dict[int, ModeAnnouncement], t_end: float) -> dict:
+    """Curation labels from the simulation's ground truth (absent on a real cell): at each corrector
+    stop token of the episode, whether the part was held; at the end, the truth flags."""
+    # Samples from before the episode's first announcement belong to the clock of the episode before
+    # (a reset restarts it): only what arrived after it counts.
+    first = next(i for i, m in enumerate(messages) if isinstance(m.message, ModeAnnouncement)
+                 and m.message.epoch in announcements)
+    truths = [m.message for m in messages[first:] if isinstance(m.message, GroundTruth)
+              and m.message.t <= t_end + 1e-9]
+    if not truths:
+        return {}
+    held = []
+    for m in messages[first:]:
+        stop = m.message
+        if isinstance(stop, StopTokenEvent) and stop.source == "corrector" and stop.epoch in announcements:
+            before = [g for g in truths if g.t <= stop.t + 1e-9]
+            held.append(bool(before[-1].flags.get("component_held")) if before else False)
+    final = truths[-1].flags
+    return {"correction_held": held, "success": bool(final.get("component_placed", False)),
+            "truth_flags": {k: bool(v) for k, v in final.items()}}

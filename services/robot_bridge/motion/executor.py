@@ -78,7 +78,7 @@ class MotionExecutor:
     def commanded_pose(self) -> np.ndarray | None:
         """Where the commands aim now: a servo chunk's open-loop reference (what the policy asked for,
         before the jerk-limited tracking), otherwise the setpoint. None before the first reset."""
-        if self.servo_active:
+        if self._servo is not None and not self._stopping:  # servo_active
             return self._servo.reference_pose()
         return None if self._pose is None else self._pose.copy()
 
@@ -107,8 +107,9 @@ class MotionExecutor:
     def start_servo(self, deltas, gripper, step_dt: float, current_pose: np.ndarray) -> None:
         """Follow a chunk of base-frame deltas (N, 6) with gripper values (N,), one every step_dt."""
         measured = _checked_pose(current_pose)
-        following = self._servo is not None and not self._stopping
-        reference = self._servo.reference_pose() if following else self._pose
+        if self._pose is None:
+            self._pose = measured  # a first command before any reset or tick: the arm holds where it is
+        reference = self._servo.reference_pose() if self._servo is not None and not self._stopping else self._pose
         chunk = make_chunk(deltas, gripper, step_dt, self._command_start(measured, reference), self.limits)
         if self._servo is None:
             self._servo = ServoTracker(self.limits, self.dt, self._pose, self._velocity)
@@ -137,14 +138,13 @@ class MotionExecutor:
             self._pose = _checked_pose(measured_pose)
         gripper = None
         if self._run is not None:
-            gripper = self._tick_path()
+            gripper = self._tick_path(self._run)
         elif self._servo is not None:
-            gripper = self._tick_servo()
+            gripper = self._tick_servo(self._servo)
         active = self._run is not None or self._servo is not None
         return Setpoint(self._pose, self._velocity, gripper, active, self.waypoint_index, self._progress, self.state)
 
-    def _tick_path(self) -> float | None:
-        run = self._run
+    def _tick_path(self, run: PathRun) -> float | None:
         sample = run.tick()
         self._set(sample.position, sample.quat, (*sample.linear, *sample.angular))
         self.waypoint_index, self._progress = run.waypoint_index, run.progress
@@ -152,10 +152,10 @@ class MotionExecutor:
             self._finish()
         return sample.gripper
 
-    def _tick_servo(self) -> float | None:
-        position, quat, velocity, gripper = self._servo.tick()
+    def _tick_servo(self, servo: ServoTracker) -> float | None:
+        position, quat, velocity, gripper = servo.tick()
         self._set(position, quat, velocity)
-        if self._servo.finished:
+        if servo.finished:
             self._finish()
         return gripper
 
@@ -163,6 +163,7 @@ class MotionExecutor:
         self._run, self._servo, self._stopping = None, None, False
         self._velocity = np.zeros(6)
         if self._pending is not None:
+            assert self._pose is not None  # set by the tick that finished the motion
             pending, self._pending = self._pending, None
             self._begin_path(pending, self._pose)
 
@@ -174,7 +175,7 @@ class MotionExecutor:
     def _brake(self) -> None:
         if self._run is not None:
             self._run.brake()
-        else:
+        elif self._servo is not None:
             self._servo.brake()
         self._stopping = True
 

@@ -94,10 +94,7 @@ class BlendPiece:
         pos = (c[0] + a[0] * off + b[0] * big_w, c[1] + a[1] * off + b[1] * big_w, c[2] + a[2] * off + b[2] * big_w)
         turn_b = _so3.scaled_exp(self.b.ang, big_w)
         quat = _so3.mul(turn_b, _so3.mul(_so3.scaled_exp(self.a.ang, off), self.quat))
-        lin = tuple((1.0 - w) * a[i] + w * b[i] for i in range(3))
-        ang_a = _so3.rotate(turn_b, self.a.ang)
-        ang = tuple((1.0 - w) * ang_a[i] + w * self.b.ang[i] for i in range(3))
-        return pos, quat, lin, ang
+        return pos, quat, _mix(a, b, w), _mix(_so3.rotate(turn_b, self.a.ang), self.b.ang, w)
 
     def lateral_gains(self) -> tuple[float, float]:
         """(|dA - dB| linear, |dA - dB| angular): how sharply the window turns per unit of s."""
@@ -202,5 +199,11 @@ class _RestPiece:
         return self._point
 
 
+def _mix(u: _so3.Vec3, v: _so3.Vec3, w: float) -> _so3.Vec3:
+    """(1 - w) u + w v."""
+    return ((1.0 - w) * u[0] + w * v[0], (1.0 - w) * u[1] + w * v[1], (1.0 - w) * u[2] + w * v[2])
+
+
 def _quat_of(pose: np.ndarray) -> _so3.Quat:
-    return tuple(float(v) for v in P.rotvec_to_quat(pose[3:6]))
+    q = P.rotvec_to_quat(pose[3:6])
+    return float(q[0]), float(q[1]), float(q[2]), float(q[3])

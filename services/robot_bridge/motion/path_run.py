@@ -94,10 +94,11 @@ class PathRun:
         if self.finished:
             return None
         if self._brake is not None:
-            self._step_brake()
+            self._step_brake(self._brake)
             return None
         if self._waited is not None:
-            return self._wait()
+            self._wait(self._waited)
+            return None
         if self._pending:
             return self._emit()
         t = self._t + self.dt
@@ -118,11 +119,9 @@ class PathRun:
         self._waited = 0.0
         return self._pending.pop(0)
 
-    def _wait(self) -> None:
-        self._waited += self.dt
-        if self._dwell is not None and self._waited >= self._dwell:
-            self._waited = None
-        return None
+    def _wait(self, waited: float) -> None:
+        waited += self.dt
+        self._waited = None if self._dwell is not None and waited >= self._dwell else waited
 
     def _sample(self, t: float) -> tuple[float, float, float]:
         spans, k = self._spans, self._span
@@ -132,11 +131,11 @@ class PathRun:
         p, v, a = spans[k].trajectory.at_time(t - spans[k].t0)
         return p[0], v[0], a[0]
 
-    def _step_brake(self) -> None:
-        p, v, a = self._brake.step()
+    def _step_brake(self, brake: Brake) -> None:
+        p, v, a = brake.step()
         s = min(p[0], self.path.length)
         self._state = (s, v[0] if s < self.path.length else 0.0, a[0])
-        if self._brake.done or s >= self.path.length:
+        if brake.done or s >= self.path.length:
             self._state = (s, 0.0, 0.0)
             self._braked = True
 

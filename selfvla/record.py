@@ -1,0 +1,249 @@
+"""``selfvla record``: demonstrations from the live services.
+
+A cell is brought up in this process (every service on one in-process Zenoh session, the scripted
+operator as the planner's and the corrector's backend, fast pacing), or ``--attach`` joins a running
+cell as a client. Each episode is started with the control request any operator would send, and
+written by a :class:`~vla.data.recorder.BusRecorder` from what the services published. Episodes are
+written atomically (``episode_NNNNNN``) and a rerun resumes where the last one stopped. ``--cells N``
+records on N independent cells, one process each.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import multiprocessing as mp
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from tqdm import tqdm
+
+from schemas.messages import EpisodeOptions, OperatorVariation
+from selfvla.bus_client import CellUnreachable, tool_session
+from selfvla.ctl import start_episode
+from services.common.config import CellConfig, Frozen, load_config
+from vla.data.episode import list_episodes, remove_stale_temporaries, write_episode
+from vla.data.errors import DataError
+from vla.data.recorder import BusRecorder, assemble_episode, episode_report
+
+_RUN_FILE = "recording.json"
+FailureKind = Literal["pickup", "transport", "mixed"]
+
+
+class RecordConfig(Frozen):
+    # Human-like variation of the operator per episode: speed scale range, wander amplitude range (m).
+    speed_scale: tuple[float, float] = (0.8, 1.2)
+    wander_m: tuple[float, float] = (0.004, 0.015)
+    # Operator's DART-style execution noise (m, per-step std; ScriptedConfig.noise_m) and yaw noise (rad).
+    noise_m: float = 0.0
+    noise_rad: float = 0.0
+    # Operator's angular speed in the last 2 cm (rad/s; None: its angular speed), scaled like its speed.
+    fine_angular_speed: float | None = None
+    # Operator's kicks near the goal (ScriptedConfig.kick_m, kick_rad, kick_probability).
+    kick_m: float = 0.0
+    kick_rad: float = 0.0
+    kick_probability: float = 0.0
+    # Where an episode's induced failure strikes: "pickup" (the skill's grasp fails as the component
+    # leaves its seat), "transport" (knocked out of the fingers in the transport, onto the board),
+    # "mixed" (the two in turn).
+    failure_kind: FailureKind = "pickup"
+    # End the episode at the planner's stop token ("approach": all a planner dataset needs), at the
+    # corrector's ("correction"), or record it all ("end").
+    stop_after: Literal["end", "approach", "correction"] = "end"
+    # Overrides of the bridge's motion limits (fields of MotionLimits), on top of the cell config's.
+    limits: dict[str, float] = {}
+    # Wall time an episode may take before the recording gives up on the cell (s).
+    episode_timeout_s: float = 900.0
+
+
+def episode_seed(seed: int, index: int) -> int:
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0] % (2**31 - 1))
+
+
+def fails(index: int, share: float) -> bool:
+    """Exactly ``share`` of every run of episodes gets an induced grasp failure, spread evenly."""
+    return int((index + 1) * share) > int(index * share)
+
+
+def failure_kind_of(kind: FailureKind, index: int, share: float) -> Literal["pickup", "transport"]:
+    """Episode ``index``'s failure kind: "mixed" takes pickup and transport in turn over the failing
+    episodes (counted as ``fails`` spreads them, so a share of 0.5 still mixes)."""
+    if kind == "mixed":
+        return ("pickup", "transport")[int(index * share) % 2]
+    return kind
+
+
+def operator_variation(config: RecordConfig, seed: int) -> OperatorVariation:
+    """The scripted operator's settings for one episode, drawn from its seed."""
+    from vla.backends.scripted import ScriptedConfig
+
+    rng = np.random.default_rng(seed)
+    scale = float(rng.uniform(*config.speed_scale))
+    base = ScriptedConfig()
+    fine = config.fine_angular_speed
+    return OperatorVariation(
+        speed=base.speed * scale, angular_speed=base.angular_speed * scale, wander_m=float(rng.uniform(*config.wander_m)),
+        noise_m=config.noise_m, noise_rad=config.noise_rad, fine_angular_speed=None if fine is None else fine * scale,
+        kick_m=config.kick_m, kick_rad=config.kick_rad, kick_probability=config.kick_probability, seed=seed)
+
+
+class EpisodePlan(Frozen):
+    """One episode of a recording: everything that makes it what it is, from its index."""
+
+    index: int
+    seed: int  # the episode's seed: the operator's draws, and the placement's on the train split
+    placement_seed: int  # the sim reset's seed
+    split: Literal["paper8", "train"]
+    grasp_failure: bool
+    failure_kind: Literal["pickup", "transport"] | None
+    options: EpisodeOptions
+
+
+def plan_episode(config: RecordConfig, index: int, placements: str, failure_share: float, seed: int) -> EpisodePlan:
+    s = episode_seed(seed, index)
+    split: Literal["paper8", "train"] = "paper8" if placements == "paper8" else "train"  # never held out
+    failing = fails(index, failure_share)
+    kind = failure_kind_of(config.failure_kind, index, failure_share) if failing else None
+    options = EpisodeOptions(
+        split=split, operator=operator_variation(config, s),
+        stop_after=None if config.stop_after == "end" else config.stop_after,
+        grasp_failure="next" if kind == "pickup" else None, knock_out="placement" if kind == "transport" else None)
+    return EpisodePlan(index=index, seed=s, placement_seed=index if split == "paper8" else s, split=split,
+                       grasp_failure=failing, failure_kind=kind, options=options)
+
+
+def recording_cell(config: RecordConfig, cell_config: str | CellConfig | None = None) -> CellConfig:
+    """The cell a recording brings up: the cell config's, in fast pacing, with the scripted operator."""
+    base = cell_config if isinstance(cell_config, CellConfig) else load_config(cell_config)
+    return base.with_overrides({"services": {
+        "robot_bridge": {"pacing": "fast", "limits": dict(config.limits)},
+        "planner": {"backend": "scripted"}, "corrector": {"backend": "scripted"},
+        "supervisor": {"planner_backend": "scripted", "corrector_backend": "scripted"},
+    }})
+
+
+def _placement_meta(plan: EpisodePlan) -> dict:
+    from services.robot_bridge.sim import placements as pl
+
+    p = pl.sample(plan.split, plan.placement_seed)
+    return {"x": p.x, "y": p.y, "yaw_deg": p.yaw_deg, "split": plan.split}
+
+
+def _wait_for(predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        found = predicate()
+        if found:
+            return found
+        time.sleep(0.02)
+    raise CellUnreachable(f"{what} did not come within {timeout_s:.0f} s")
+
+
+def record_one(session, cell: CellConfig, recorder: BusRecorder, task: str, plan: EpisodePlan,
+               config: RecordConfig, simulated: bool = True):
+    """Run one episode on the cell and assemble it from the bus."""
+    recorder.take()  # what came before belongs to no episode of ours
+    reply = start_episode(session, cell, task, "selfvla", plan.placement_seed, plan.options, wait_ready_s=60.0)
+    if not reply.ok:
+        raise DataError(f"the cell refused episode {plan.index}: {reply.message}")
+    episode_id = reply.episode_id
+    report = _wait_for(lambda: episode_report(recorder.snapshot(), episode_id), config.episode_timeout_s,
+                       f"the report of {episode_id}")
+    terminal = report.timeline[-1].t_start if report.timeline else 0.0
+    # the bridge renders asynchronously: the episode's last frames are out once a later one is
+    _wait_for(lambda: any(m.key.endswith("robot/obs") and m.message.t > terminal + 1e-9
+                          for m in recorder.snapshot()), 30.0, f"the last observation of {episode_id}")
+    meta = {"seed": plan.seed, "episode_index": plan.index, "grasp_failure_induced": plan.grasp_failure,
+            "failure_kind": plan.failure_kind, "options": plan.options.model_dump(mode="json", exclude_none=True)}
+    if simulated:
+        meta["placement"] = _placement_meta(plan)
+    return assemble_episode(recorder.take(), episode_id, meta)
+
+
+@contextlib.contextmanager
+def cell_session(config: RecordConfig, cell_config: str | CellConfig | None, attach: str | None) -> Iterator[tuple]:
+    """(session, cell config) of a new in-process cell, or of a running one (``attach``: its config)."""
+    if attach is not None:
+        cell = load_config(attach)
+        with tool_session(cell) as session:
+            yield session, cell
+        return
+    from selfvla.local_cell import local_cell
+
+    with local_cell(recording_cell(config, cell_config)) as running:
+        yield running.session, running.cell
+
+
+def _run_settings(task: str, placements: str, failure_share: float, seed: int, config: RecordConfig) -> dict:
+    run = {"task": task, "placements": placements, "failure_share": failure_share, "seed": seed,
+           "source": "bus", "config": config.model_dump(mode="json", exclude={"episode_timeout_s"})}
+    return run
+
+
+def _record_share(task: str, todo: list[int], out: str, placements: str, failure_share: float, seed: int,
+                  config: RecordConfig, cell_config: str | CellConfig | None, attach: str | None,
+                  progress: bool) -> list[dict]:
+    results = []
+    with cell_session(config, cell_config, attach) as (session, cell):
+        recorder = BusRecorder(session, cell.keys)
+        try:
+            for i in tqdm(todo, desc=f"record {task}", unit="ep", disable=not progress):
+                plan = plan_episode(config, i, placements, failure_share, seed)
+                episode = record_one(session, cell, recorder, task, plan, config, simulated=cell.profile == "sim")
+                write_episode(Path(out), i, episode)
+                results.append({**episode.meta, "success": episode.privileged.get("success", False)})
+        finally:
+            recorder.close()
+    return results
+
+
+def _worker(args: tuple) -> list[dict]:
+    return _record_share(*args)
+
+
+def record(task: str, episodes: int, out: str | Path, placements: str = "paper8", failure_share: float = 0.2,
+           seed: int = 0, config: RecordConfig | None = None, cell_config: str | CellConfig | None = None,
+           progress: bool = True,
+           attach: str | None = None, cells: int = 1) -> dict:
+    """Record episodes 0..episodes-1 into ``out``, skipping those already there (resume)."""
+    if placements not in ("paper8", "random"):
+        raise DataError(f"placements must be paper8 or random, not {placements!r}")
+    if not 0.0 <= failure_share <= 1.0:
+        raise DataError(f"failure share {failure_share} outside [0, 1]")
+    if cells < 1 or (attach is not None and cells != 1):
+        raise DataError("--cells N needs N >= 1, and attaches to one running cell only")
+    config = config or RecordConfig()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    run = _run_settings(task, placements, failure_share, seed, config)
+    run_file = out / _RUN_FILE
+    if run_file.exists():
+        before = json.loads(run_file.read_text())
+        if before != run:
+            raise DataError(f"{out} holds a recording with other settings {before}; use another --out")
+    run_file.write_text(json.dumps(run, indent=2) + "\n")
+    remove_stale_temporaries(out)
+    done = {i for i, _ in list_episodes(out)}
+    todo = [i for i in range(episodes) if i not in done]
+    t0 = time.monotonic()
+    if cells == 1:
+        results = _record_share(task, todo, str(out), placements, failure_share, seed, config, cell_config, attach,
+                                progress)
+    else:
+        shares = [(task, todo[k::cells], str(out), placements, failure_share, seed, config, cell_config, None, False)
+                  for k in range(cells)]
+        with mp.get_context("spawn").Pool(cells) as pool:
+            pending = pool.map_async(_worker, shares)
+            with tqdm(total=len(todo), desc=f"record {task} ({cells} cells)", unit="ep", disable=not progress) as bar:
+                while not pending.ready():
+                    pending.wait(1.0)
+                    bar.update(len(list_episodes(out)) - len(done) - bar.n)
+            results = [r for share in pending.get() for r in share]
+    minutes = (time.monotonic() - t0) / 60.0
+    return {"out": str(out), "recorded": len(results), "skipped": len(done & set(range(episodes))), "cells": cells,
+            "episodes_per_minute": round(len(results) / minutes, 2) if results and minutes > 0 else None,
+            "success": sum(bool(m["success"]) for m in results), "corrections": sum(m["corrections"] for m in results),
+            "frames": sum(m["frames"] for m in results)}
