@@ -49,7 +49,9 @@ def all_examples() -> list[m.Message]:
     report = m.EpisodeReport(
         episode_id="ep-1", task="cpu", mode="selfvla", planner="scripted", corrector="scripted", seed=3,
         approaching=True, disassembly=True, final_success=True, duration_s=42.0, ended_because="placed",
-        timeline=[m.TimelineEntry(mode=m.Mode.PLANNER, t_start=0.0, t_end=10.0)])
+        timeline=[m.TimelineEntry(mode=m.Mode.PLANNER, t_start=0.0, t_end=10.0)],
+        stop_error=m.StopError(distance_mm=1.4, horizontal_mm=0.9, angle_deg=0.6, tolerance_mm=3.0, tolerance_deg=3.0))
+    operator = m.OperatorVariation(speed=0.11, angular_speed=0.9, wander_m=0.008, noise_m=0.002, seed=17)
     return [
         robot_state(), jpeg_image("wrist", 64), observation(64), servo_chunk(), wp,
         m.PathCommand(source="skills", epoch=1, path_id="p1", waypoints=[wp, wp]),
@@ -64,12 +66,20 @@ def all_examples() -> list[m.Message]:
         m.SkillSelectRequest(instruction="extract the CPU"),
         m.SkillSelection(skill="cpu_extraction", task="cpu", refused=False, scores={"cpu_extraction": 0.8}),
         m.SkillStatus(t=2.0, seq=1, skill="cpu_extraction", episode_id="ep-1", run="full", state="running",
-                      waypoint_index=3, total=23),
+                      waypoint_index=3, total=23, segment="pick"),
+        m.SkillStatus(t=2.5, seq=2, skill="cpu_extraction", episode_id="ep-1", run="full", state="failed",
+                      waypoint_index=9, total=23, reason="grasp_failed", failure=m.SkillFailure.GRASP_FAILED,
+                      segment="pick"),
         m.StopTokenEvent(source="planner", epoch=2, obs_seq=99, gripper_value=254.2, t=3.0),
         m.ModeAnnouncement(mode=m.Mode.SKILL, epoch=4, controller="skills", episode_id="ep-1", t=3.0),
+        m.ModeAnnouncement(mode=m.Mode.PLANNER, epoch=5, controller="planner", episode_id="ep-2", t=0.0,
+                           operator=operator),
+        operator,
+        m.EpisodeOptions(split="train", stop_after="approach", grasp_failure="next", operator=operator),
         m.ControlRequest(command="run", task="ram", seed=5),
+        m.ControlRequest(command="run", task="cpu", seed=6, options=m.EpisodeOptions(knock_out="placement")),
         m.TimelineEntry(mode=m.Mode.CORRECTOR, t_start=1.0, t_end=2.0, note="drop"),
-        report,
+        report, report.stop_error,
         m.ControlReply(ok=True, message="done", mode=m.Mode.DONE, epoch=9, report=report),
         m.StatusQuery(),
         m.ServiceStatus(service="robot_bridge", uptime_s=3.0, received=10, rejected=2,

@@ -109,10 +109,14 @@ class ServoChunk(Message):
     [0, 1] or the stop token), each step reached after ``dt`` seconds."""
 
     SCHEMA = "robot.cmd.servo"
+    VERSION = 2
     source: Name
     epoch: Epoch
     obs_seq: Seq
     dt: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)]
+    # The backend that made the chunk (e.g. torch, scripted): a recording tells a learned policy's part
+    # from the operator's after an expert takeover.
+    policy: Name | None = None
     steps: Annotated[list[Annotated[list[Finite], Field(min_length=7, max_length=7)]],
                      Field(min_length=1, max_length=MAX_CHUNK_STEPS)]
 
@@ -273,11 +277,13 @@ class StopTokenEvent(Message):
     """The policy emitted the stop token (``planner/stop`` or ``corrector/stop``)."""
 
     SCHEMA = "policy.stop"
+    VERSION = 2
     source: Name
     epoch: Epoch
     obs_seq: Seq
     gripper_value: Finite  # the decoded value that crossed the threshold
     t: Seconds
+    policy: Name | None = None  # the backend that emitted it
 
 
 # --- supervisor --------------------------------------------------------------------------------
@@ -315,9 +321,13 @@ class OperatorVariation(Message):
     kick_rad: Annotated[float, Field(ge=0.0, le=0.5, allow_inf_nan=False)] | None = None
     kick_probability: Unit | None = None
     seed: Annotated[int, Field(ge=0, le=2**31 - 1)] | None = None
+    # Expert takeover: with a learned planner configured to go first (planner takeover_checkpoint), the
+    # operator takes over after this much robot time (s), or at the learned planner's stop token.
+    takeover_after_s: Annotated[float, Field(ge=0.0, le=600.0, allow_inf_nan=False)] | None = None
 
     def overrides(self) -> dict[str, float | int]:
-        return {k: v for k, v in self.model_dump().items() if v is not None}
+        """The ScriptedConfig fields this variation sets."""
+        return {k: v for k, v in self.model_dump(exclude={"takeover_after_s"}).items() if v is not None}
 
 
 class EpisodeOptions(Message):

@@ -24,8 +24,9 @@ YAW_KICKS="--kick-mm 4 --kick-deg 6 --kick-probability 0.4"
 $B/selfvla record --task cpu --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/cpu_yawkick" --cells "$CELLS"
 $B/selfvla record --task ram --episodes 150 --placements random --noise-mm 2 $YAW_KICKS --stop-after approach --seed 21 --out "$W/raw/ram_yawkick" --cells "$CELLS"
 # ...and yaw noise with a slow final turn (6 deg/s in the last 2 cm), so a yaw error near the goal is
-# seen over several frames while it is corrected (3 mm / 8 deg kicks)
-FINE_YAW="--noise-mm 2 --noise-deg 0.5 --fine-deg-per-s 6 --kick-mm 3 --kick-deg 8 --kick-probability 0.5"
+# seen over several frames while it is corrected (3 mm / 8 deg kicks); only the 10 Hz planner learns
+# from these, so they are recorded at 10 Hz (a third of the rendering)
+FINE_YAW="--noise-mm 2 --noise-deg 0.5 --fine-deg-per-s 6 --kick-mm 3 --kick-deg 8 --kick-probability 0.5 --obs-hz 10"
 $B/selfvla record --task ram --episodes 250 --placements random $FINE_YAW --stop-after approach --seed 51 --out "$W/raw/ram_fineyaw" --cells "$CELLS"
 $B/selfvla record --task cpu --episodes 150 --placements random $FINE_YAW --stop-after approach --seed 52 --out "$W/raw/cpu_fineyaw" --cells "$CELLS"
 $B/selfvla record --task ram --episodes 110 --placements random $FINE_YAW --stop-after approach --seed 53 --out "$W/raw/ram_fineyaw2" --cells "$CELLS"

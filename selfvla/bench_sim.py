@@ -15,15 +15,14 @@ session) and measure only what reaches a tool on the bus. They print numbers; th
   the robot time of the monitor tick that fired), the robot state (``robot/state``, 100 Hz, TCP pose) and
   the ground truth (``sim/truth``, component pose and ``component_held``). For these episodes the truth
   is published every physics step (``robot_bridge.truth_hz`` set to the physics rate; 10 Hz by default,
-  too coarse for a latency of a few monitor periods). On the robot clock:
-
-  - ``slip_to_event_ms``: from the slip, the first physics step at which the component sits
-    ``SLIP_MM`` away, in the TCP frame (TCP pose interpolated between the 100 Hz states), from where it
-    sat ``SLIP_WINDOW_S`` earlier (a held part creeps far slower; the knock-out's poke moves it at up
-    to 0.5 m/s, so this is the knock-out moment to within a few ms), to the drop event;
-  - ``release_to_event_ms``: from the first step at which the truth's ``component_held`` (both pads on
-    the part) turns false, to the drop event: the part is out of the fingers, the monitor now waits for
-    the fingers to close past its width threshold and for its next tick.
+  too coarse for a latency of a few monitor periods). ``slip_to_event_ms``, on the robot clock: from
+  the slip to the drop event's ``t``. The slip: the first physics step at which the component sits
+  ``SLIP_MM`` away, in the TCP frame (the TCP pose interpolated between the 100 Hz states), from where
+  it sat ``SLIP_WINDOW_S`` earlier, when it was still held (truth ``component_held``: both pads on it).
+  A held part creeps far slower; the knock-out's poke drives it at up to 0.5 m/s relative to the
+  fingers, so the slip is the knock-out moment to within a few ms. (Not the release, when the pads
+  lose the part: the monitor's ``object_lost`` fires once the stalled fingers move again, often while
+  the part is still sliding between the pads.) Each event's ``reason`` is listed with its latency.
 
   ``monitor_period_ms``: wall-clock period of the 50 Hz monitor in ``realtime`` pacing, from one RAM
   knock-out episode: the monitor runs in the same control step as every second robot-state publication
@@ -123,9 +122,10 @@ def _start(running: LocalCell, task: str, seed: int, options: dict) -> tuple[str
 # --- real-time factor ----------------------------------------------------------------------------
 
 
-def speed(task: str = "cpu", seed: int = 0) -> dict:
-    """Real-time factor and camera rate of one SELF-VLA episode in fast pacing (see the module doc)."""
-    config = bench_cell("fast")
+def speed(task: str = "cpu", seed: int = 0, bridge: dict | None = None) -> dict:
+    """Real-time factor and camera rate of one SELF-VLA episode in fast pacing (see the module doc);
+    ``bridge``: settings of the bridge on top of the built-in cell's (e.g. its cameras)."""
+    config = bench_cell("fast", **(bridge or {}))
     bridge = config.section("robot_bridge", BridgeConfig)
     with _cell(config, {"obs": "robot_obs", "report": "supervisor_status"}) as (running, tap):
         episode_id, wall0 = _start(running, task, seed, {})
@@ -146,25 +146,26 @@ def speed(task: str = "cpu", seed: int = 0) -> dict:
 
 
 def drop_latency(trials: int = 8) -> dict:
-    """Slip -> drop event and release -> drop event on the robot clock over ``trials`` knock-out
-    episodes (RAM and CPU in turn), and the monitor's wall-clock period (see the module doc)."""
+    """Slip -> drop event on the robot clock over ``trials`` knock-out episodes (RAM and CPU in turn),
+    and the monitor's wall-clock period (see the module doc)."""
     dt = bench_cell("fast").section("robot_bridge", BridgeConfig).core.dt
     config = bench_cell("fast", truth_hz=1.0 / dt)
-    slips, releases, drops = [], [], 0
+    latencies, events = [], []
     with _cell(config, {"truth": "sim_truth", "state": "robot_state", "drop": "event_drop"}) as (running, tap):
         for trial in tqdm(range(trials), desc="drop latency", unit="episode", leave=False):
+            task = ("ram", "cpu")[trial % 2]
             tap.clear()
-            drop = _knocked_out(running, tap, ("ram", "cpu")[trial % 2], trial)
+            drop = _knocked_out(running, tap, task, trial)
             if drop is None:
+                events.append({"task": task, "seed": trial, "drop": None})
                 continue
-            drops += 1
-            slip, release = _slip_and_release(tap, drop)
-            if slip is not None:
-                slips.append((drop.t - slip) * 1e3)
-            if release is not None:
-                releases.append((drop.t - release) * 1e3)
-    return {"trials": trials, "drop_events": drops, "slip_mm": SLIP_MM, "slip_window_ms": SLIP_WINDOW_S * 1e3,
-            "slip_to_event_ms": _stats(slips), "release_to_event_ms": _stats(releases),
+            slip = _slip(tap, drop)
+            latency = None if slip is None else _r((drop.t - slip) * 1e3)
+            if latency is not None:
+                latencies.append(latency)
+            events.append({"task": task, "seed": trial, "reason": drop.reason, "slip_to_event_ms": latency})
+    return {"trials": trials, "slip_mm": SLIP_MM, "slip_window_ms": SLIP_WINDOW_S * 1e3,
+            "slip_to_event_ms": _stats(latencies), "events": events,
             "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
 
 
@@ -186,13 +187,13 @@ def _since_reset(samples: list, t_of) -> list:
     return samples[start:]
 
 
-def _slip_and_release(tap: _Tap, drop: DropEvent) -> tuple[float | None, float | None]:
-    """Robot times of the slip and of the release before ``drop`` (None where not found)."""
+def _slip(tap: _Tap, drop: DropEvent) -> float | None:
+    """Robot time of the slip nearest before (or, should the monitor be first, after) ``drop``."""
     truths = _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")], lambda m: m.t)
     states = _since_reset([codec.decode(b, RobotState) for _, b in tap.of("state")], lambda m: m.t)
-    truths = [m for m in truths if drop.t - SLIP_SEARCH_S - SLIP_WINDOW_S <= m.t <= drop.t]
+    truths = [m for m in truths if abs(m.t - drop.t) <= SLIP_SEARCH_S + SLIP_WINDOW_S]
     if not truths or not states:
-        return None, None
+        return None
     state_t = np.array([s.t for s in states])
     times, in_tcp, held = [], [], []
     for m in truths:
@@ -204,15 +205,13 @@ def _slip_and_release(tap: _Tap, drop: DropEvent) -> tuple[float | None, float |
         times.append(m.t)
         in_tcp.append(P.relative(tcp, np.asarray(m.component_pose))[:3])
         held.append(m.flags.get("component_held", False))
-    times, in_tcp = np.array(times), np.array(in_tcp)
-    slip = release = None
+    slipping = [False] * len(times)  # moved SLIP_MM within a window that began with the part held
     for i, t in enumerate(times):
         j = int(np.searchsorted(times, t - SLIP_WINDOW_S + 1e-6, side="right")) - 1  # one window back
-        if slip is None and j >= 0 and held[j] and np.linalg.norm(in_tcp[i] - in_tcp[j]) * 1e3 > SLIP_MM:
-            slip = t
-        if release is None and i > 0 and held[i - 1] and not held[i]:
-            release = t
-    return slip, release
+        slipping[i] = j >= 0 and held[j] and float(np.linalg.norm(in_tcp[i] - in_tcp[j])) * 1e3 > SLIP_MM
+    onsets = [t for i, t in enumerate(times) if slipping[i] and not (i > 0 and slipping[i - 1])]
+    before = [t for t in onsets if t <= drop.t + 1e-9]
+    return before[-1] if before else (onsets[0] if onsets else None)
 
 
 def _monitor_period() -> dict:

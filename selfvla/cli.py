@@ -116,7 +116,8 @@ def _cmd_record(args) -> int:
     config = RecordConfig(noise_m=args.noise_mm / 1000.0, noise_rad=math.radians(args.noise_deg),
                           fine_angular_speed=fine_angular_speed, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
                           kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability,
-                          failure_kind=args.failure_kind)
+                          failure_kind=args.failure_kind, takeover_checkpoint=args.takeover,
+                          takeover_after_s=tuple(args.takeover_after_s), obs_hz=args.obs_hz)
     print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config,
                             cell_config=args.config, attach=args.attach, cells=args.cells)))
     return 0
@@ -171,6 +172,9 @@ def _add_data_commands(sub) -> None:
     rec.add_argument("--attach", metavar="CELL_CONFIG",
                      help="record from a running cell (its config) instead of bringing one up in this process")
     rec.add_argument("--cells", type=int, default=1, help="record on N independent in-process cells, one process each")
+    rec.add_argument("--obs-hz", type=float, default=None,
+                     help="the bridge's observation rate while recording (default: the cell's, 30 Hz); "
+                          "10 for a recording only 10 Hz datasets are built from (a third of the rendering)")
     rec.set_defaults(fn=_cmd_record)
     ds = sub.add_parser("dataset", help="build and export datasets").add_subparsers(dest="dataset_cmd", required=True)
     b = ds.add_parser("build", help="planner / corrector / e2e datasets at 30 and 10 Hz from recordings")

@@ -55,6 +55,14 @@ class RecordConfig(Frozen):
     stop_after: Literal["end", "approach", "correction"] = "end"
     # Overrides of the bridge's motion limits (fields of MotionLimits), on top of the cell config's.
     limits: dict[str, float] = {}
+    # Expert takeover (HG-DAgger): a learned planner checkpoint drives the approach first, seeing only
+    # what the bridge publishes; the operator takes over when it emits its stop token or after a time
+    # drawn from takeover_after_s (s, robot time), and only the operator's part is recorded.
+    takeover_checkpoint: str | None = None
+    takeover_after_s: tuple[float, float] = (2.0, 12.0)
+    # The bridge's observation rate while recording (Hz; None: the cell config's, 30 Hz by default).
+    # A recording only a 10 Hz dataset is built from can be made at 10 Hz: a third of the rendering.
+    obs_hz: float | None = None
     # Wall time an episode may take before the recording gives up on the cell (s).
     episode_timeout_s: float = 900.0
 
@@ -84,7 +92,8 @@ def operator_variation(config: RecordConfig, seed: int) -> OperatorVariation:
     scale = float(rng.uniform(*config.speed_scale))
     base = ScriptedConfig()
     fine = config.fine_angular_speed
-    return OperatorVariation(
+    takeover = float(rng.uniform(*config.takeover_after_s)) if config.takeover_checkpoint else None
+    return OperatorVariation(takeover_after_s=takeover,
         speed=base.speed * scale, angular_speed=base.angular_speed * scale, wander_m=float(rng.uniform(*config.wander_m)),
         noise_m=config.noise_m, noise_rad=config.noise_rad, fine_angular_speed=None if fine is None else fine * scale,
         kick_m=config.kick_m, kick_rad=config.kick_rad, kick_probability=config.kick_probability, seed=seed)
@@ -118,9 +127,13 @@ def plan_episode(config: RecordConfig, index: int, placements: str, failure_shar
 def recording_cell(config: RecordConfig, cell_config: str | CellConfig | None = None) -> CellConfig:
     """The cell a recording brings up: the cell config's, in fast pacing, with the scripted operator."""
     base = cell_config if isinstance(cell_config, CellConfig) else load_config(cell_config)
+    bridge: dict = {"pacing": "fast", "limits": dict(config.limits)}
+    if config.obs_hz is not None:
+        bridge["core"] = {"obs_hz": config.obs_hz}
     return base.with_overrides({"services": {
-        "robot_bridge": {"pacing": "fast", "limits": dict(config.limits)},
-        "planner": {"backend": "scripted"}, "corrector": {"backend": "scripted"},
+        "robot_bridge": bridge,
+        "planner": {"backend": "scripted", "takeover_checkpoint": config.takeover_checkpoint},
+        "corrector": {"backend": "scripted"},
         "supervisor": {"planner_backend": "scripted", "corrector_backend": "scripted"},
     }})
 
@@ -160,7 +173,31 @@ def record_one(session, cell: CellConfig, recorder: BusRecorder, task: str, plan
             "failure_kind": plan.failure_kind, "options": plan.options.model_dump(mode="json", exclude_none=True)}
     if simulated:
         meta["placement"] = _placement_meta(plan)
-    return assemble_episode(recorder.take(), episode_id, meta)
+    episode = assemble_episode(recorder.take(), episode_id, meta)
+    return _operator_part(episode, plan, config) if config.takeover_checkpoint else episode
+
+
+def _operator_part(episode, plan: EpisodePlan, config: RecordConfig):
+    """After an expert takeover, only the operator's part: the frames from the first observation the
+    operator answered (the state taken over: it may stop at once, and that is a stop example too)."""
+    from schemas import codec
+
+    answers = [codec.decode(v) for k, v in episode.bus if k in ("robot/cmd/servo", "planner/stop")]
+    planner = [a for a in answers if a.source == "planner"]
+    taken = next((a for a in planner if a.policy == "scripted"), None)
+    if taken is None or not planner:
+        raise DataError(f"episode {plan.index}: the operator never took over from {config.takeover_checkpoint}")
+    seqs = episode.frames["obs_seq"]
+    t0 = float(episode.frames["t"][seqs == planner[0].obs_seq][0])
+    t_taken = float(episode.frames["t"][seqs == taken.obs_seq][0])
+    after_s = plan.options.operator.takeover_after_s
+    part = episode.select(np.flatnonzero(seqs >= taken.obs_seq))
+    part.meta["takeover"] = {"because": "time" if t_taken - t0 >= after_s - 1e-6 else "stop",
+                             "t_s": round(t_taken - t0, 3), "after_s": round(after_s, 3),
+                             "checkpoint": config.takeover_checkpoint}
+    part.meta["frames"] = len(part)
+    part.bus = episode.bus
+    return part
 
 
 @contextlib.contextmanager
@@ -178,9 +215,13 @@ def cell_session(config: RecordConfig, cell_config: str | CellConfig | None, att
 
 
 def _run_settings(task: str, placements: str, failure_share: float, seed: int, config: RecordConfig) -> dict:
-    run = {"task": task, "placements": placements, "failure_share": failure_share, "seed": seed,
-           "source": "bus", "config": config.model_dump(mode="json", exclude={"episode_timeout_s"})}
-    return run
+    # settings absent while off, so recordings made before they existed still resume
+    optional = {name for name in ("obs_hz", "takeover_checkpoint") if getattr(config, name) is None}
+    if config.takeover_checkpoint is None:
+        optional.add("takeover_after_s")
+    settings = config.model_dump(mode="json", exclude={"episode_timeout_s", *optional})
+    return {"task": task, "placements": placements, "failure_share": failure_share, "seed": seed, "source": "bus",
+            "config": settings}
 
 
 def _record_share(task: str, todo: list[int], out: str, placements: str, failure_share: float, seed: int,

@@ -38,6 +38,9 @@ class PolicyServiceConfig(Frozen):
     stop_probability: float = 0.5
     # Settings of the scripted backend (fields of vla.backends.scripted.ScriptedConfig).
     scripted: dict[str, Any] = Field(default_factory=dict)
+    # Scripted backend, expert takeover (HG-DAgger): this learned checkpoint drives first in an episode
+    # whose operator variation sets takeover_after_s; the operator takes over then or at its stop token.
+    takeover_checkpoint: str | None = None
 
 
 def make_backend(role: str, config: PolicyServiceConfig, operator: OperatorVariation | None = None):
@@ -47,7 +50,13 @@ def make_backend(role: str, config: PolicyServiceConfig, operator: OperatorVaria
 
         settings = {**config.scripted, **(operator.overrides() if operator is not None else {})}
         cfg = ScriptedConfig(step_dt=1.0 / config.runtime.rate_hz, **settings)
-        return ScriptedCorrector(cfg) if role == "corrector" else ScriptedPlanner(cfg)
+        scripted = ScriptedCorrector(cfg) if role == "corrector" else ScriptedPlanner(cfg)
+        if config.takeover_checkpoint and operator is not None and operator.takeover_after_s is not None:
+            from vla.backends.takeover import TakeoverBackend
+
+            learner = _torch_backend(config.takeover_checkpoint, role, config)
+            return TakeoverBackend(learner, scripted, operator.takeover_after_s, config.runtime.stop_threshold)
+        return scripted
     if config.backend == "torch":
         return _torch_backend(config.checkpoint, role, config)
     raise ConfigError(f"policy backend {config.backend!r} is not available")
@@ -138,15 +147,17 @@ class PolicyService(Service):
         start = time.perf_counter()
         decision = self.runner.act(obs)
         self._infer_ms.append((time.perf_counter() - start) * 1000.0)
+        policy = self.runner.backend.name
         epoch = self.mode.epoch
         if decision.steps is not None:
             self.publish(self.keys.cmd_servo, ServoChunk(
-                source=self.role, epoch=epoch, obs_seq=obs.seq, dt=self.runner.step_dt,
+                source=self.role, epoch=epoch, obs_seq=obs.seq, dt=self.runner.step_dt, policy=policy,
                 steps=decision.steps.tolist()))
             self.chunks_sent += 1
         if decision.stop:
             self.publish(self.keys.policy_stop(self.role), StopTokenEvent(
-                source=self.role, epoch=epoch, obs_seq=obs.seq, gripper_value=decision.stop_value, t=obs.t))
+                source=self.role, epoch=epoch, obs_seq=obs.seq, gripper_value=decision.stop_value, t=obs.t,
+                policy=policy))
 
     def status_extra(self) -> dict[str, Any]:
         return {"role": self.role, "backend": self.config.backend, "in_control": self.in_control,

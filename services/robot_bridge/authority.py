@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping
 
-# Modes in which someone commands motion, and who when the announcement names nobody.
-DEFAULT_CONTROLLERS: Mapping[str, str] = MappingProxyType(
-    {"planner": "planner", "skill": "skills", "corrector": "corrector", "e2e": "e2e"}
-)
+from schemas.messages import CONTROLLER_OF_MODE
+
+# Modes in which someone commands motion, and who when the announcement names nobody (the wire
+# contract's one map).
+DEFAULT_CONTROLLERS: Mapping[str, str] = MappingProxyType({m.value: c for m, c in CONTROLLER_OF_MODE.items()})
 ESTOP_MODE = "estop"
 
 

@@ -17,7 +17,7 @@ from pydantic import Field
 
 from schemas import codec
 from schemas.errors import ConfigError
-from schemas.messages import (POLICY_ROLES, CommandRejected, ControlReply, DropMonitorCommand, GripperCommand, ModeAnnouncement,
+from schemas.messages import (POLICY_ROLES, CommandRejected, Task, ControlReply, DropMonitorCommand, GripperCommand, ModeAnnouncement,
                               Observation, PathCommand, Perturbation, ServoChunk, SimReset, StopCommand)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
@@ -46,7 +46,7 @@ class BridgeConfig(Frozen):
     # lever and bracket (where a fall lands the part leaning in ways no scripted regrasp always clears).
     knock_out_transport_m: float = Field(0.10, ge=0.0)
     # The episode the cell starts in (a sim/reset message changes it).
-    task: Literal["cpu", "ram"] = "cpu"
+    task: Task = "cpu"
     split: Literal["paper8", "train", "test"] = "test"
     seed: int = 0
     core: CoreConfig = CoreConfig()

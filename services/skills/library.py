@@ -15,7 +15,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from schemas.errors import SelfVlaError
-from schemas.messages import Finite, Name, Unit
+from schemas.messages import Finite, Name, Task, Unit
 
 # A gripper action at or above this command closes the gripper (0 open .. 1 closed).
 CLOSE_COMMAND = 0.5
@@ -54,7 +54,7 @@ class Skill(BaseModel):
 
     name: Name
     description: str = Field(min_length=1, max_length=1000)  # what skill selection matches against
-    task: Literal["cpu", "ram"]
+    task: Task
     relative: tuple[SkillWaypoint, ...] = Field(min_length=1)  # extraction, TCP frame at the stop
     absolute: tuple[SkillWaypoint, ...] = Field(min_length=1)  # placement, robot base frame
     pickup_index: int = Field(ge=0)  # relative waypoint whose close action is the grasp; check follows

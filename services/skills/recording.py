@@ -15,6 +15,7 @@ from typing import Any, Literal, Sequence
 import numpy as np
 
 from geometry import pose as P
+from schemas.messages import Task
 
 from .library import CLOSE_COMMAND, Skill, SkillError, build_skill, skill_to_json
 
@@ -37,7 +38,7 @@ class SkillInfo:
 
     name: str
     description: str
-    task: Literal["cpu", "ram"]
+    task: Task
     grasp_threshold_m: float = 0.002  # see Skill.grasp_threshold_m
     drop_monitor_from: int = 0  # absolute waypoint index, see Skill.drop_monitor_from
     drop_monitor_until: int | None = None  # see Skill.drop_monitor_until

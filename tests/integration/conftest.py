@@ -1,11 +1,12 @@
 """Fixtures for in-process integration tests: every service on one in-process Zenoh session."""
 
 import time
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 
 import pytest
 import zenoh
 
+from selfvla.local_cell import local_cell
 from services.common.config import load_config
 from services.common.session import in_process_config
 
@@ -25,33 +26,20 @@ def session():
 @pytest.fixture
 def run_services(session, cell):
     """Start service classes in threads on the shared session; stops and closes them after the test."""
-    running = []
+    with ExitStack() as stack:
+        yield lambda *classes: stack.enter_context(start_all(session, cell, classes))
 
-    def start(*classes):
-        services = [cls(session, cell) for cls in classes]
-        for svc in services:
-            running.append((svc, *svc.start_thread()))
-        return services
 
-    yield start
-    for svc, thread, stop in running:
-        stop.set()
-        thread.join(timeout=5)
-        svc.close()
+def start_all(session, cell, classes):
+    """Run service classes built for ``cell`` in threads on ``session``; stop and close them afterwards
+    (a context manager yielding the services)."""
+    return _services_of(local_cell(cell, tuple(classes), session))
 
 
 @contextmanager
-def start_all(session, cell, classes):
-    """Run service classes built for ``cell`` in threads; stop and close them afterwards."""
-    services = [cls(session, cell) for cls in classes]
-    running = [(svc, *svc.start_thread()) for svc in services]
-    try:
-        yield services
-    finally:
-        for svc, thread, stop in running:
-            stop.set()
-            thread.join(timeout=10)
-            svc.close()
+def _services_of(running):
+    with running as cell:
+        yield cell.services
 
 
 def wait_until(predicate, timeout=30.0, period=0.01):

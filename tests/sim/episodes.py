@@ -27,7 +27,7 @@ def resolved_waypoints(cell: SimCell, placement: Placement, start: np.ndarray) -
     skill = cell.task.reference_skill(placement)
     nominal = cell.task.pregrasp_pose(placement)
     wps = skill.as_dicts()
-    for wp, rel in zip(wps, skill.relative_poses(nominal), strict=True):
+    for wp, rel in zip(wps, skill.relative_poses(nominal), strict=False):  # the placement stays absolute
         wp["pose"] = P.compose(start, rel)
     return wps, skill.pick_index, skill.place_start
 

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from geometry import pose as P
+from schemas.messages import Task
 
 from . import frames
 from .arm import ArmController
@@ -39,7 +40,7 @@ from .tasks.grasp import free_grasp_candidates
 from .tasks.cpu import CpuTask
 from .tasks.ram import RamTask
 
-TaskName = Literal["cpu", "ram"]
+TaskName = Task
 CameraName = Literal["wrist", "side"]
 
 # Menagerie's "home" keyframe seeds the IK for our home: TCP 30 cm above the board centre, pointing down.
