@@ -46,11 +46,12 @@ def servo_chunk(steps: int = 16) -> m.ServoChunk:
 
 def all_examples() -> list[m.Message]:
     wp = m.PathWaypoint(pose=HOME_POSE, speed=0.1, accel=0.5, blend=0.002, gripper=1.0)
+    stop_error = m.StopError(distance_mm=1.4, horizontal_mm=0.9, angle_deg=0.6, tolerance_mm=3.0, tolerance_deg=3.0)
     report = m.EpisodeReport(
         episode_id="ep-1", task="cpu", mode="selfvla", planner="scripted", corrector="scripted", seed=3,
         approaching=True, disassembly=True, final_success=True, duration_s=42.0, ended_because="placed",
         timeline=[m.TimelineEntry(mode=m.Mode.PLANNER, t_start=0.0, t_end=10.0)],
-        stop_error=m.StopError(distance_mm=1.4, horizontal_mm=0.9, angle_deg=0.6, tolerance_mm=3.0, tolerance_deg=3.0))
+        stop_error=stop_error)
     operator = m.OperatorVariation(speed=0.11, angular_speed=0.9, wander_m=0.008, noise_m=0.002, seed=17)
     return [
         robot_state(), jpeg_image("wrist", 64), observation(64), servo_chunk(), wp,
@@ -79,7 +80,7 @@ def all_examples() -> list[m.Message]:
         m.ControlRequest(command="run", task="ram", seed=5),
         m.ControlRequest(command="run", task="cpu", seed=6, options=m.EpisodeOptions(knock_out="placement")),
         m.TimelineEntry(mode=m.Mode.CORRECTOR, t_start=1.0, t_end=2.0, note="drop"),
-        report, report.stop_error,
+        report, stop_error,
         m.ControlReply(ok=True, message="done", mode=m.Mode.DONE, epoch=9, report=report),
         m.StatusQuery(),
         m.ServiceStatus(service="robot_bridge", uptime_s=3.0, received=10, rejected=2,

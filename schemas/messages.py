@@ -478,6 +478,7 @@ class SimReset(Message):
 ALL_MESSAGES: tuple[type[Message], ...] = (
     RobotState, CameraImage, Observation, ServoChunk, PathWaypoint, PathCommand, GripperCommand,
     StopCommand, DropMonitorCommand, MotionProgress, DropEvent, CommandRejected, SkillInvoke,
-    SkillInvokeReply, SkillSelectRequest, SkillSelection, SkillStatus, StopTokenEvent, OperatorVariation, EpisodeOptions, ModeAnnouncement, ControlRequest, TimelineEntry,
+    SkillInvokeReply, SkillSelectRequest, SkillSelection, SkillStatus, StopTokenEvent, OperatorVariation,
+    EpisodeOptions, ModeAnnouncement, ControlRequest, TimelineEntry,
     StopError, EpisodeReport, ControlReply, StatusQuery, ServiceStatus, GroundTruth, Perturbation, SimReset,
 )

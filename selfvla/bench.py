@@ -35,7 +35,8 @@ def bench_codec(repeats: int = 2000) -> dict:
     for _ in range(50):
         codec.decode(codec.encode(chunk), ServoChunk)
     results = {
-        "chunk16_encode_decode": _summary(_time_us(lambda: codec.decode(codec.encode(chunk), ServoChunk), repeats), "us"),
+        "chunk16_encode_decode": _summary(
+            _time_us(lambda: codec.decode(codec.encode(chunk), ServoChunk), repeats), "us"),
         "obs_2x256_jpeg_encode_decode": _summary(
             _time_us(lambda: codec.decode(codec.encode(obs), Observation), repeats // 4), "us"),
         "obs_bytes": len(obs_bytes),

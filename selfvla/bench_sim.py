@@ -178,19 +178,21 @@ def _knocked_out(running: LocalCell, tap: _Tap, task: str, seed: int) -> DropEve
     return None if found is None else codec.decode(found[1], DropEvent)
 
 
-def _since_reset(samples: list, t_of) -> list:
-    """The samples of the current robot clock: the last run whose time only grows (a reset restarts it)."""
+def _since_reset(messages: list) -> list:
+    """The messages of the current robot clock, in publication order (``seq``; callbacks may deliver a
+    few out of order): the last run whose time only grows (a reset restarts the clock)."""
+    messages = sorted(messages, key=lambda m: m.seq)
     start = 0
-    for i in range(1, len(samples)):
-        if t_of(samples[i]) < t_of(samples[i - 1]):
+    for i in range(1, len(messages)):
+        if messages[i].t < messages[i - 1].t:
             start = i
-    return samples[start:]
+    return messages[start:]
 
 
 def _slip(tap: _Tap, drop: DropEvent) -> float | None:
     """Robot time of the slip nearest before (or, should the monitor be first, after) ``drop``."""
-    truths = _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")], lambda m: m.t)
-    states = _since_reset([codec.decode(b, RobotState) for _, b in tap.of("state")], lambda m: m.t)
+    truths = _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")])
+    states = _since_reset([codec.decode(b, RobotState) for _, b in tap.of("state")])
     truths = [m for m in truths if abs(m.t - drop.t) <= SLIP_SEARCH_S + SLIP_WINDOW_S]
     if not truths or not states:
         return None
@@ -218,15 +220,17 @@ def _monitor_period() -> dict:
     """Wall-clock period of the drop monitor in realtime pacing, from one RAM knock-out episode."""
     config = bench_cell("realtime")
     core = config.section("robot_bridge", BridgeConfig).core
-    monitor_s = max(1, round(1.0 / (core.drop_monitor_hz * core.dt))) * core.dt
+    monitor_s = max(1, round(1.0 / (core.drop_monitor_hz * core.dt))) * core.dt  # whole steps, as the bridge ticks it
     with _cell(config, {"state": "robot_state", "drop": "event_drop"}) as (running, tap):
         drop = _knocked_out(running, tap, "ram", 0)
         arrivals = tap.of("state")
     if drop is None:
         return {"episodes": 1, "detected": 0}
-    states = _since_reset([(wall, codec.decode(b, RobotState).t) for wall, b in arrivals], lambda s: s[1])
-    ticks = [(wall, t) for wall, t in states if t <= drop.t + 1e-9
-             and abs((drop.t - t) / monitor_s - round((drop.t - t) / monitor_s)) < 0.25 * core.dt / monitor_s]
+    decoded = [(wall, codec.decode(b, RobotState)) for wall, b in arrivals]
+    wall_of = {state.seq: wall for wall, state in decoded}
+    states = _since_reset([state for _, state in decoded])
+    ticks = [(wall_of[s.seq], s.t) for s in states if s.t <= drop.t + 1e-9
+             and abs((drop.t - s.t) / monitor_s - round((drop.t - s.t) / monitor_s)) < 0.25 * core.dt / monitor_s]
     wall = np.diff([w for w, _ in ticks]) * 1e3
     robot = np.diff([t for _, t in ticks]) * 1e3
     if wall.size == 0:

@@ -83,8 +83,8 @@ def _cmd_train(args) -> int:
     from vla.compact.model import CropConfig, ModelConfig
     from vla.compact.train import TrainConfig, train
 
-    crops = (CropConfig(camera="wrist", center_x=args.wrist_crop[0], center_y=args.wrist_crop[1], size=args.wrist_crop[2]),) \
-        if args.wrist_crop else ()
+    crops = (CropConfig(camera="wrist", center_x=args.wrist_crop[0], center_y=args.wrist_crop[1],
+                        size=args.wrist_crop[2]),) if args.wrist_crop else ()
     model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size, crops=crops)
     config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
     result = train(args.role, [Path(d) for d in args.data], Path(args.out), float(args.hz), model, config,
@@ -114,8 +114,9 @@ def _cmd_record(args) -> int:
 
     fine_angular_speed = None if args.fine_deg_per_s is None else math.radians(args.fine_deg_per_s)
     config = RecordConfig(noise_m=args.noise_mm / 1000.0, noise_rad=math.radians(args.noise_deg),
-                          fine_angular_speed=fine_angular_speed, stop_after=args.stop_after, kick_m=args.kick_mm / 1000.0,
-                          kick_rad=math.radians(args.kick_deg), kick_probability=args.kick_probability,
+                          fine_angular_speed=fine_angular_speed, stop_after=args.stop_after,
+                          kick_m=args.kick_mm / 1000.0, kick_rad=math.radians(args.kick_deg),
+                          kick_probability=args.kick_probability,
                           failure_kind=args.failure_kind, takeover_checkpoint=args.takeover,
                           takeover_after_s=tuple(args.takeover_after_s), obs_hz=args.obs_hz)
     print(json.dumps(record(args.task, args.episodes, args.out, args.placements, args.failure_share, args.seed, config,
@@ -181,7 +182,8 @@ def _add_data_commands(sub) -> None:
     b.add_argument("--raw", nargs="+", required=True, help="one or more recording directories")
     b.add_argument("--out", required=True)
     b.add_argument("--hz", type=int, nargs="+", choices=[30, 10], help="rates to build (default both)")
-    b.add_argument("--kinds", nargs="+", choices=["planner", "corrector", "e2e"], help="datasets to build (default all)")
+    b.add_argument("--kinds", nargs="+", choices=["planner", "corrector", "e2e"],
+                   help="datasets to build (default all)")
     b.set_defaults(fn=_cmd_dataset_build)
     e = ds.add_parser("export", help="export a built dataset to the LeRobot format")
     e.add_argument("--data", required=True, help="a built dataset directory, e.g. OUT/planner_30hz")
@@ -196,7 +198,8 @@ def _policy_arguments(p: argparse.ArgumentParser) -> None:
                    help="policy backend of the planner and the corrector (torch: the shipped learned checkpoints; "
                         "scripted: the privileged operator, an upper bound)")
     p.add_argument("--hz", type=int, choices=[10, 30], default=10, help="policy rate (picks the checkpoints)")
-    p.add_argument("--planner-checkpoint", help="torch: another planner checkpoint (file or shipped name, e.g. planner_paper8_10hz)")
+    p.add_argument("--planner-checkpoint",
+                   help="torch: another planner checkpoint (file or shipped name, e.g. planner_paper8_10hz)")
     p.add_argument("--split", choices=["paper8", "train", "test"], default="test",
                    help="placement distribution (test: held out)")
     p.add_argument("--stop-offset-mm", type=float, default=0.0,
@@ -246,7 +249,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train the compact VLA on a built dataset (CPU, progress bar)")
     tr.add_argument("--role", choices=["planner", "corrector", "e2e"], required=True)
     tr.add_argument("--hz", type=int, choices=[10, 30], required=True)
-    tr.add_argument("--data", nargs="+", required=True, help="built dataset directories at that rate (e.g. OUT/planner_10hz)")
+    tr.add_argument("--data", nargs="+", required=True,
+                    help="built dataset directories at that rate (e.g. OUT/planner_10hz)")
     tr.add_argument("--out", required=True, help="checkpoint file (.pt); the loss log goes beside it")
     tr.add_argument("--steps", type=int, default=4000)
     tr.add_argument("--batch-size", type=int, default=64)
@@ -261,14 +265,17 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(fn=_cmd_train)
     bench = sub.add_parser("bench", help="benchmarks that print numbers")
     bench.add_argument("what", choices=["codec", "bus", "sim", "loop", "policy"])
-    bench.add_argument("--checkpoint", default="planner_10hz", help="`bench policy`: planner checkpoint (file or shipped name)")
+    bench.add_argument("--checkpoint", default="planner_10hz",
+                       help="`bench policy`: planner checkpoint (file or shipped name)")
     bench.add_argument("--task", choices=["cpu", "ram"], default="ram", help="`bench policy`: task")
     bench.add_argument("--trials", type=int, default=10, help="`bench policy`: held-out approaches")
     bench.add_argument("--seed", type=int, default=0, help="`bench policy`: draws the placements")
-    bench.add_argument("--split", choices=["paper8", "train", "test"], default="test", help="`bench policy`: placements")
+    bench.add_argument("--split", choices=["paper8", "train", "test"], default="test",
+                       help="`bench policy`: placements")
     bench.add_argument("--stop-probability", type=float, default=0.5, help="`bench policy`: stop-token threshold")
     bench.add_argument("--execute-steps", type=int, default=None,
-                       help="`bench policy`: steps of each chunk run before the next inference (default: the whole chunk)")
+                       help="`bench policy`: steps of each chunk run before the next inference "
+                            "(default: the whole chunk)")
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop`")
     bench.add_argument("--cells", type=int, default=1, help="`bench policy`: in-process cells in parallel")
     bench.add_argument("--json", action="store_true")

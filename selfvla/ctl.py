@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from schemas.messages import EpisodeOptions, ControlReply, ControlRequest, EpisodeReport
+from schemas.messages import ControlReply, ControlRequest, EpisodeOptions, EpisodeReport
 from selfvla.bus_client import CellUnreachable, cell_status, query, tool_session
 from services.common.config import load_config
 

@@ -17,7 +17,8 @@ from services.common.config import default_config_path, load_config, write_deriv
 from vla.checkpoints import SHIPPED_DIR
 
 # The shipped learned policies per rate (vla/checkpoints; `make checkpoints` rebuilds them).
-LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", "e2e": f"e2e_{hz}hz"} for hz in (10, 30)}
+LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", "e2e": f"e2e_{hz}hz"}
+           for hz in (10, 30)}
 
 
 def policy_overrides(backend: str, hz: int, stop_offset_mm: float = 0.0, planner_checkpoint: str | None = None) -> dict:

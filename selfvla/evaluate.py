@@ -109,7 +109,8 @@ def run_eval(args) -> int:
             print(f"  seed {r['seed']:>10}  {marks}  {r['ended_because']}")
         n = result["trials"]
         knocked = ", knocked out in the transport" if args.knock_out else ""
-        print(f"{args.task} {args.mode} ({args.planner}{knocked}): " + ", ".join(f"{s} {result[s]}/{n}" for s in STAGES))
+        print(f"{args.task} {args.mode} ({args.planner}{knocked}): "
+              + ", ".join(f"{s} {result[s]}/{n}" for s in STAGES))
         print(f"{args.cells} cell(s): {result['episodes_per_minute']} episodes per minute ({result['wall_s']} s, "
               "cells' start-up included)")
     return 0

@@ -57,7 +57,7 @@ def local_cell(cell: CellConfig, classes: tuple[type[Service], ...] | None = Non
     finally:
         for _, _, stop in running:
             stop.set()
-        for svc, thread, _ in running:
+        for _svc, thread, _ in running:
             thread.join(timeout=10)
         for svc in services:
             svc.close()

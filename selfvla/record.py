@@ -94,7 +94,8 @@ def operator_variation(config: RecordConfig, seed: int) -> OperatorVariation:
     fine = config.fine_angular_speed
     takeover = float(rng.uniform(*config.takeover_after_s)) if config.takeover_checkpoint else None
     return OperatorVariation(takeover_after_s=takeover,
-        speed=base.speed * scale, angular_speed=base.angular_speed * scale, wander_m=float(rng.uniform(*config.wander_m)),
+        speed=base.speed * scale, angular_speed=base.angular_speed * scale,
+        wander_m=float(rng.uniform(*config.wander_m)),
         noise_m=config.noise_m, noise_rad=config.noise_rad, fine_angular_speed=None if fine is None else fine * scale,
         kick_m=config.kick_m, kick_rad=config.kick_rad, kick_probability=config.kick_probability, seed=seed)
 

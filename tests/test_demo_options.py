@@ -12,7 +12,8 @@ def test_the_learned_checkpoints_are_the_default():
     args = build_parser().parse_args(["demo"])
     assert args.planner == "torch"
     policies = policy_overrides(args.planner, args.hz)
-    assert policies["planner"]["checkpoint"] == "planner_10hz" and policies["corrector"]["checkpoint"] == "corrector_10hz"
+    assert policies["planner"]["checkpoint"] == "planner_10hz"
+    assert policies["corrector"]["checkpoint"] == "corrector_10hz"
 
 
 def test_options_of_the_other_backend_are_refused():
@@ -28,5 +29,7 @@ def test_a_knock_out_in_the_transport_is_an_episode_option_of_demo_and_eval(comm
     from selfvla.demo import episode_options
 
     extra = ["--task", "cpu"] if command == "eval" else []
-    assert episode_options(build_parser().parse_args([command, *extra])) == {}
-    assert episode_options(build_parser().parse_args([command, *extra, "--knock-out"])) == {"knock_out": "placement"}
+    plain = episode_options(build_parser().parse_args([command, *extra]))
+    knocked = episode_options(build_parser().parse_args([command, *extra, "--knock-out"]))
+    assert plain.knock_out is None and knocked.knock_out == "placement"
+    assert plain.split == knocked.split == "test"  # the held-out placements unless --split says otherwise

@@ -12,12 +12,18 @@ from collections import deque
 from typing import Any, Literal
 
 import numpy as np
-
 from pydantic import Field
 
-from schemas.messages import (GroundTruth, Mode, ModeAnnouncement, Observation, OperatorVariation, ServoChunk,
-                              StopTokenEvent)
 from schemas.errors import ConfigError
+from schemas.messages import (
+    GroundTruth,
+    Mode,
+    ModeAnnouncement,
+    Observation,
+    OperatorVariation,
+    ServoChunk,
+    StopTokenEvent,
+)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from vla.checkpoints import resolve_checkpoint
@@ -67,7 +73,8 @@ def _torch_backend(checkpoint: str | None, role: str, config: PolicyServiceConfi
 
     if not checkpoint:
         raise ConfigError(f"the torch backend of the {role} needs a checkpoint")
-    return TorchBackend(resolve_checkpoint(checkpoint), role, config.runtime.rate_hz, config.threads, config.stop_probability)
+    return TorchBackend(resolve_checkpoint(checkpoint), role, config.runtime.rate_hz, config.threads,
+                        config.stop_probability)
 
 
 def make_e2e_backend(role: str, config: PolicyServiceConfig):
@@ -162,7 +169,8 @@ class PolicyService(Service):
     def status_extra(self) -> dict[str, Any]:
         return {"role": self.role, "backend": self.config.backend, "in_control": self.in_control,
                 "checkpoint": self.config.checkpoint, "e2e_checkpoint": self.config.e2e_checkpoint,
-                "chunks_sent": self.chunks_sent, "clamped_steps": self.runner.clamped_steps, "stopped": self.runner.stopped,
+                "chunks_sent": self.chunks_sent, "clamped_steps": self.runner.clamped_steps,
+                "stopped": self.runner.stopped,
                 "mode": self.mode.mode.value if self.mode else None, "inference_ms": _percentiles(self._infer_ms)}
 
 

@@ -57,7 +57,7 @@ class CellConfig(Frozen):
         except ValidationError as exc:
             raise ConfigError(f"config section services.{name}: {exc}") from None
 
-    def with_overrides(self, overrides: dict[str, Any]) -> "CellConfig":
+    def with_overrides(self, overrides: dict[str, Any]) -> CellConfig:
         """This config with ``overrides`` merged in (nested mappings merge), validated."""
         try:
             return CellConfig.model_validate(_merge(self.model_dump(), overrides))

@@ -8,9 +8,9 @@ latches until a mode with a newer epoch that is not ``estop`` resets it.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
 
 from schemas.messages import CONTROLLER_OF_MODE
 

@@ -11,8 +11,18 @@ from typing import Literal, Protocol
 import numpy as np
 
 from geometry import pose as P
-from schemas.messages import (DropEvent, DropMonitorCommand, GripperCommand, ModeAnnouncement, MotionProgress,
-                              PathCommand, RobotState, ServoChunk, StopCommand, STOP_TOKEN)
+from schemas.messages import (
+    STOP_TOKEN,
+    DropEvent,
+    DropMonitorCommand,
+    GripperCommand,
+    ModeAnnouncement,
+    MotionProgress,
+    PathCommand,
+    RobotState,
+    ServoChunk,
+    StopCommand,
+)
 from services.common.config import Frozen
 from services.robot_bridge.authority import ControlAuthority
 from services.robot_bridge.drop_monitor import DropMonitor, DropMonitorConfig
@@ -43,7 +53,7 @@ class Workspace(Frozen):
     max_xyz: tuple[float, float, float] = (0.80, 0.80, 0.80)
 
     def contains(self, xyz) -> bool:
-        return all(lo <= v <= hi for v, lo, hi in zip(xyz, self.min_xyz, self.max_xyz))
+        return all(lo <= v <= hi for v, lo, hi in zip(xyz, self.min_xyz, self.max_xyz, strict=False))
 
 
 class CoreConfig(Frozen):

@@ -17,8 +17,21 @@ from pydantic import Field
 
 from schemas import codec
 from schemas.errors import ConfigError
-from schemas.messages import (POLICY_ROLES, CommandRejected, Task, ControlReply, DropMonitorCommand, GripperCommand, ModeAnnouncement,
-                              Observation, PathCommand, Perturbation, ServoChunk, SimReset, StopCommand)
+from schemas.messages import (
+    POLICY_ROLES,
+    CommandRejected,
+    ControlReply,
+    DropMonitorCommand,
+    GripperCommand,
+    ModeAnnouncement,
+    Observation,
+    PathCommand,
+    Perturbation,
+    ServoChunk,
+    SimReset,
+    StopCommand,
+    Task,
+)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from services.robot_bridge.core import BridgeCore, CommandRefused, CoreConfig, StepOutput

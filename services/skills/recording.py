@@ -8,9 +8,10 @@ the placement part ``[place_start, end)`` is kept absolute. Densely recorded pos
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +82,7 @@ def simplify(poses: np.ndarray, protected: set[int], position_tolerance_m: float
     the points farther than the tolerances from the interpolation of their kept neighbours."""
     anchors = sorted(protected | {0, len(poses) - 1})
     keep: set[int] = set(anchors)
-    for a, b in zip(anchors, anchors[1:]):
+    for a, b in zip(anchors, anchors[1:], strict=False):
         keep |= _rdp(poses, a, b, position_tolerance_m, angle_tolerance_rad)
     return sorted(keep)
 

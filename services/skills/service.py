@@ -8,13 +8,23 @@ from typing import Any
 
 import numpy as np
 
-from schemas.messages import (DropEvent, DropMonitorCommand, ModeAnnouncement, MotionProgress, PathCommand,
-                              RobotState, SkillInvoke, SkillInvokeReply, SkillSelection, SkillSelectRequest,
-                              SkillStatus, StopCommand)
+from schemas.messages import (
+    DropEvent,
+    DropMonitorCommand,
+    ModeAnnouncement,
+    MotionProgress,
+    PathCommand,
+    RobotState,
+    SkillInvoke,
+    SkillInvokeReply,
+    SkillSelection,
+    SkillSelectRequest,
+    SkillStatus,
+    StopCommand,
+)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
-from services.skills.execution import (ExecutionConfig, PublishStatus, SendPath, SetDropMonitor, SkillExecution,
-                                       StopArm)
+from services.skills.execution import ExecutionConfig, PublishStatus, SendPath, SetDropMonitor, SkillExecution, StopArm
 from services.skills.library import SkillError, load_library
 from services.skills.selection import SkillSelector
 

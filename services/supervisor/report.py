@@ -10,8 +10,8 @@ ground truth (simulation ``sim.truth`` flags and poses, passed in as plain value
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import numpy as np
 

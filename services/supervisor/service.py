@@ -14,15 +14,39 @@ import zenoh
 from schemas import codec
 from schemas.errors import DecodeError
 from schemas.keys import SERVICES
-from schemas.messages import (ControlReply, ControlRequest, EpisodeReport, GroundTruth, Message, Mode,
-                              ModeAnnouncement, OperatorVariation, Perturbation, RobotState, SimReset, SkillInvoke,
-                              SkillInvokeReply, SkillSelection, SkillSelectRequest, SkillStatus, StopCommand,
-                              StopTokenEvent)
+from schemas.messages import (
+    ControlReply,
+    ControlRequest,
+    EpisodeReport,
+    GroundTruth,
+    Message,
+    Mode,
+    ModeAnnouncement,
+    OperatorVariation,
+    Perturbation,
+    RobotState,
+    SimReset,
+    SkillInvoke,
+    SkillInvokeReply,
+    SkillSelection,
+    SkillSelectRequest,
+    SkillStatus,
+    StopCommand,
+    StopTokenEvent,
+)
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from services.supervisor.report import TruthLog, build_report
-from services.supervisor.state_machine import (CAN_RUN, Announce, FinishEpisode, InvokeSkill, LoopConfig, StopArm,
-                                               SupervisorStateMachine, Transition)
+from services.supervisor.state_machine import (
+    CAN_RUN,
+    Announce,
+    FinishEpisode,
+    InvokeSkill,
+    LoopConfig,
+    StopArm,
+    SupervisorStateMachine,
+    Transition,
+)
 
 
 class SupervisorConfig(Frozen):
@@ -47,7 +71,7 @@ class SupervisorConfig(Frozen):
 class _Chooser:
     """Skill selection, asked of the skill engine over the bus (services never import each other)."""
 
-    def __init__(self, service: "SupervisorService"):
+    def __init__(self, service: SupervisorService):
         self.service = service
 
     def select(self, instruction: str) -> SkillSelection:

@@ -14,7 +14,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
-from schemas.messages import CONTROLLER_OF_MODE, CORRECTABLE_FAILURES, INSTRUCTIONS, Mode, SkillFailure, Task, TimelineEntry
+from schemas.messages import (
+    CONTROLLER_OF_MODE,
+    CORRECTABLE_FAILURES,
+    INSTRUCTIONS,
+    Mode,
+    SkillFailure,
+    Task,
+    TimelineEntry,
+)
 
 RunMode = Literal["selfvla", "e2e"]
 SkillRun = Literal["full", "resume"]

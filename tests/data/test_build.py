@@ -6,8 +6,17 @@ from hypothesis import strategies as st
 
 from geometry import pose as P
 from schemas.messages import STOP_TOKEN
-from vla.data.build import (STOP_FRAMES, STOP_RADIUS, dataset_episodes, downsample, label_trailing_stop,
-                            pick_and_lift_segments, runs, statistics, with_stop)
+from vla.data.build import (
+    STOP_FRAMES,
+    STOP_RADIUS,
+    dataset_episodes,
+    downsample,
+    label_trailing_stop,
+    pick_and_lift_segments,
+    runs,
+    statistics,
+    with_stop,
+)
 from vla.data.episode import PHASES, SEGMENTS, Episode
 from vla.data.recorder import actions_from
 
@@ -70,10 +79,10 @@ def test_the_corrector_learns_no_stop_with_empty_fingers():
     segments = ["none"] * 5 + ["pick"] * 3 + ["lift"] * 2 + ["none"] * 4 + ["place"] * 2 + ["none"] * 6
     ep = synthetic(phases, segments)
     assert pick_and_lift_segments(ep) == []
-    ep.meta["correction_held"] = [False, True]
+    ep.privileged["correction_held"] = [False, True]
     (corrector,) = dataset_episodes("corrector", ep)
     assert corrector.meta["segment_frames"] == [16, 22]
-    ep.meta.pop("correction_held")  # recorded before the label: every correction is kept
+    ep.privileged.pop("correction_held")  # no label (a real cell): every correction is kept
     assert len(dataset_episodes("corrector", ep)) == 2
 
 

@@ -99,7 +99,8 @@ def test_the_phase_labels_are_the_supervisors_modes(recorded):
     # the frames' phases run in the order of the supervisor's timeline, each mode once
     runs = [PHASES[p] for p, _ in itertools.groupby(episode.frames["phase"])]
     timeline = [e["mode"] for e in report["timeline"] if e["mode"] in ("planner", "skill", "corrector")]
-    assert runs == ["approach", "skill", "correction", "resume"] and timeline == ["planner", "skill", "corrector", "skill"]
+    assert runs == ["approach", "skill", "correction", "resume"]
+    assert timeline == ["planner", "skill", "corrector", "skill"]
     assert report["final_success"]
 
 

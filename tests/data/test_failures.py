@@ -4,7 +4,7 @@ the corrector dataset keeps."""
 import numpy as np
 import pytest
 
-from selfvla.record import RecordConfig, failure_kind_of, fails, record
+from selfvla.record import RecordConfig, fails, failure_kind_of, record
 from tests.tiny import tiny_cell
 from vla.data.build import dataset_episodes
 from vla.data.episode import PHASES, SEGMENTS, list_episodes, read_episode

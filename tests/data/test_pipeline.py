@@ -3,7 +3,6 @@ the independent reader lerobot-doctor (installed into .cache/lerobot-doctor-venv
 
 import json
 import subprocess
-import sys
 import venv
 from pathlib import Path
 
@@ -80,7 +79,8 @@ def test_export_passes_lerobot_doctor(pipeline, fmt):
     summary = export(str(tmp / "ds" / "e2e_30hz"), fmt, str(out))
     info = json.loads((out / "meta" / "info.json").read_text())
     assert info["fps"] == 30 and info["total_frames"] == built["e2e_30hz"]["frames"]
-    assert {"observation.images.wrist", "observation.images.side", "observation.state", "action"} <= set(info["features"])
+    features = {"observation.images.wrist", "observation.images.side", "observation.state", "action"}
+    assert features <= set(info["features"])
     data = pq.read_table(sorted((out / "data").rglob("*.parquet"))[0])
     raw = read_episode(list_episodes(tmp / "raw")[0][1], images=False)
     assert np.array_equal(np.asarray(data.column("phase_index")), raw.frames["phase"])

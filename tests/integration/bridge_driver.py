@@ -9,14 +9,25 @@ import zenoh
 
 from geometry import pose as P
 from schemas import codec
-from schemas.messages import (ControlReply, DropEvent, DropMonitorCommand, GroundTruth, Mode, ModeAnnouncement,
-                              MotionProgress, PathCommand, PathWaypoint, Perturbation, SimReset)
+from schemas.messages import (
+    ControlReply,
+    DropEvent,
+    DropMonitorCommand,
+    GroundTruth,
+    Mode,
+    ModeAnnouncement,
+    MotionProgress,
+    Perturbation,
+    SimReset,
+)
 from selfvla.bus_client import query
 from services.common.session import in_process_config
 from services.robot_bridge.service import BridgeService
 from services.robot_bridge.sim import placements
 from services.robot_bridge.sim.tasks.cpu import CpuTask
 from services.robot_bridge.sim.tasks.ram import RamTask
+from tests.sim.episodes import skill_waypoints
+from tests.sim.executor import path_command
 
 from .conftest import start_all
 from .episodes import fast_cell
@@ -65,10 +76,7 @@ class BridgeDriver:
     def run_path(self, waypoints: list[dict], timeout=300.0) -> MotionProgress:
         self._paths += 1
         path_id = f"p{self._paths}"
-        wps = [PathWaypoint(pose=list(map(float, w["pose"])), speed=w["speed"], accel=w["accel"],
-                            blend=w["blend"], gripper=w["gripper"]) for w in waypoints]
-        self.session.put(self.keys.cmd_path, codec.encode(PathCommand(
-            source="skills", epoch=self.epoch, path_id=path_id, waypoints=wps)))
+        self.session.put(self.keys.cmd_path, codec.encode(path_command(waypoints, self.epoch, path_id)))
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             sample = self.progress.try_recv()
@@ -99,12 +107,8 @@ class BridgeDriver:
 
 def reference_waypoints(task: str, placement, start: np.ndarray) -> tuple[list[dict], int]:
     """The scripted sequence from ground truth: extraction relative to where the TCP stands, placement absolute."""
-    sim_task = TASKS[task]
-    skill = sim_task.reference_skill(placement)
-    wps = skill.as_dicts()
-    for wp, rel in zip(wps, skill.relative_poses(sim_task.pregrasp_pose(placement))):
-        wp["pose"] = P.compose(start, rel)
-    return wps, skill.place_start
+    wps, _, place_start = skill_waypoints(TASKS[task], placement, start)
+    return wps, place_start
 
 
 def offset(pose: np.ndarray, dx=0.0, dy=0.0) -> np.ndarray:

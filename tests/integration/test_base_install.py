@@ -46,13 +46,11 @@ def _run(cmd: list[str], timeout: float, cwd: Path, env: dict[str, str] | None =
     return proc
 
 
-@pytest.fixture(scope="module")
-def base_venv(tmp_path_factory) -> Path:
+def _base_venv(root: Path) -> Path:
     """A fresh venv (no system site-packages) with the project's base install from the working tree.
 
     pip builds a project in its source directory (``build/``, ``*.egg-info``); the build runs on a copy
     of the tree so the checkout is left as it was."""
-    root = tmp_path_factory.mktemp("base-install")
     src = root / "src"
     src.mkdir()
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
@@ -69,7 +67,7 @@ def base_venv(tmp_path_factory) -> Path:
     return venv
 
 
-def test_base_install_has_no_heavy_dependency(base_venv, tmp_path):
+def _assert_no_heavy_dependency(base_venv: Path, tmp_path: Path) -> None:
     py = str(base_venv / "bin" / "python")
     env = _clean_env()
     where = _run([py, "-c", "import selfvla.ctl, schemas; print(schemas.__file__)"], 60, tmp_path, env)
@@ -96,7 +94,10 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             proc.wait(timeout=15)
 
 
-def test_base_install_reads_a_running_cell(base_venv, tmp_path):
+def test_base_install_has_nothing_heavy_and_reads_a_running_cell(tmp_path):
+    # one test, so the venv is built once whichever xdist worker runs it
+    base_venv = _base_venv(tmp_path)
+    _assert_no_heavy_dependency(base_venv, tmp_path)
     config = cell_config_file(tmp_path)
     procs: list[subprocess.Popen] = []
     logs = []

@@ -8,8 +8,7 @@ import pytest
 import zenoh
 
 from schemas import codec
-from schemas.messages import (CommandRejected, Mode, ModeAnnouncement, Observation, PathCommand, PathWaypoint,
-                              ServoChunk)
+from schemas.messages import CommandRejected, Mode, ModeAnnouncement, Observation, PathCommand, PathWaypoint, ServoChunk
 from services.common.config import load_config
 from services.common.session import in_process_config
 from services.robot_bridge.motion import MotionState
@@ -53,7 +52,8 @@ def test_servo_chunk_leaving_the_workspace_is_refused(bridge_on_bus):
 def test_too_fast_servo_chunk_is_refused(bridge_on_bus):
     session, cell, bridge, rejected = bridge_on_bus
     fast = [[0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]] * 3  # 2 m/s at dt 0.01
-    session.put(cell.keys.cmd_servo, codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.01, steps=fast)))
+    session.put(cell.keys.cmd_servo,
+                codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.01, steps=fast)))
     assert "m/s" in _rejection(rejected).reason
     assert bridge.counters.rejected_by_reason["limits"] == 1
 

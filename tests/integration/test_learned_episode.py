@@ -21,7 +21,8 @@ def test_shipped_checkpoints_are_complete_and_small():
 def test_learned_planner_drives_the_episode_from_images_only(session):
     learned = {"backend": "torch", "checkpoint": "planner_10hz"}
     cell = fast_cell(planner=learned, corrector={"backend": "torch", "checkpoint": "corrector_10hz"},
-                     supervisor={"planner_backend": "torch", "corrector_backend": "torch", "episode_time_limit_s": 40.0})
+                     supervisor={"planner_backend": "torch", "corrector_backend": "torch",
+                                 "episode_time_limit_s": 40.0})
     with start_all(session, cell, ALL) as services:
         planner = services[3]
         report = run_episode(session, cell, "ram", seed=11)
@@ -46,4 +47,5 @@ def test_the_shipped_planner_stops_near_the_pregrasp_pose_on_held_out_placements
         assert result["stopped"] == 3, result["episodes"]
         for row in result["episodes"]:
             stop = row["stop_error"]
-            assert stop["horizontal_mm"] <= 2 * stop["tolerance_mm"] and stop["angle_deg"] <= 2 * stop["tolerance_deg"], row
+            assert (stop["horizontal_mm"] <= 2 * stop["tolerance_mm"]
+                    and stop["angle_deg"] <= 2 * stop["tolerance_deg"]), row

@@ -4,7 +4,7 @@ import numpy as np
 from schemas import codec
 from schemas.examples import servo_chunk
 from schemas.keys import SERVICES
-from schemas.messages import ControlReply, ControlRequest, Mode, ServiceStatus, StatusQuery
+from schemas.messages import ControlReply, ControlRequest, Mode, ServiceStatus, ServoChunk, StatusQuery
 from selfvla.bus_client import alive_services, query
 from services.corrector.service import CorrectorService
 from services.planner.service import PlannerService
@@ -36,7 +36,7 @@ def test_bridge_rejects_garbage_and_nan_and_stays_alive(session, cell, run_servi
     session.put(key, rng.integers(0, 256, 300, dtype=np.uint8).tobytes())
     body = servo_chunk(2).model_dump()
     body["steps"][0][0] = float("nan")
-    session.put(key, msgpack.packb(["robot.cmd.servo", 1, body], use_bin_type=True))
+    session.put(key, msgpack.packb(["robot.cmd.servo", ServoChunk.VERSION, body], use_bin_type=True))
     session.put(key, msgpack.packb(["robot.cmd.servo", 9, body], use_bin_type=True))
     session.put(key, codec.encode(StatusQuery()))
     assert wait_until(lambda: bridge.counters.rejected >= 4)

@@ -40,11 +40,13 @@ class Record:
         """Finite-difference angular speed (T,), from the angle between consecutive orientations."""
         q = _quats(np.concatenate([self.poses, self.poses[-1:]])[:, 3:])  # (T + 1, 4)
         dot = np.abs(np.sum(q[:-1] * q[1:], axis=1))  # cos(angle / 2)
-        cross = np.linalg.norm(q[:-1, :1] * q[1:, 1:] - q[1:, :1] * q[:-1, 1:] - np.cross(q[:-1, 1:], q[1:, 1:]), axis=1)
+        cross = np.linalg.norm(q[:-1, :1] * q[1:, 1:] - q[1:, :1] * q[:-1, 1:] - np.cross(q[:-1, 1:], q[1:, 1:]),
+                               axis=1)
         return 2.0 * np.arctan2(cross, dot) / self.dt
 
 
-def run(ex: MotionExecutor, record: Record | None = None, settle_gripper: bool = True, ticks: int = MAX_TICKS) -> Record:
+def run(ex: MotionExecutor, record: Record | None = None, settle_gripper: bool = True,
+        ticks: int = MAX_TICKS) -> Record:
     """Tick until the executor is inactive (or ``ticks`` ran), settling the gripper on each action."""
     record = record or Record(ex.dt)
     for _ in range(ticks):

@@ -7,7 +7,7 @@ PERIOD = 0.02
 
 def feed(monitor, widths, flags=None, t0=0.0):
     flags = flags or [True] * len(widths)
-    return [monitor.update(t0 + i * PERIOD, w, f) for i, (w, f) in enumerate(zip(widths, flags))]
+    return [monitor.update(t0 + i * PERIOD, w, f) for i, (w, f) in enumerate(zip(widths, flags, strict=True))]
 
 
 def test_width_drop_reported_once_on_the_first_bad_sample():

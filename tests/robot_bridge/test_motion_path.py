@@ -2,7 +2,8 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from geometry import pose as P
 from services.robot_bridge.motion import InvalidPath, MotionExecutor, MotionLimits, MotionState, PathWaypoint
@@ -72,7 +73,7 @@ def test_gripper_actions_at_their_waypoints_in_order(raw):
     events = rec.gripper_events()
     expected = [w for w in wps if w.gripper is not None]
     assert [g for _, g in events] == [w.gripper for w in expected]
-    for (i, _), w in zip(events, expected):
+    for (i, _), w in zip(events, expected, strict=True):
         assert same_pose(rec.setpoints[i].pose, w.pose)
         assert np.all(rec.setpoints[i].velocity == 0.0)
 
@@ -95,7 +96,8 @@ def test_gripper_dwell_continues_without_settle_report():
     limits = MotionLimits(gripper_dwell=0.1)
     ex = MotionExecutor(limits)
     ex.reset(START)
-    ex.start_path([PathWaypoint(START + [0.02, 0, 0, 0, 0, 0], 0.1, 1.0, gripper=0.0), PathWaypoint(START, 0.1, 1.0)], START)
+    ex.start_path([PathWaypoint(START + [0.02, 0, 0, 0, 0, 0], 0.1, 1.0, gripper=0.0),
+                   PathWaypoint(START, 0.1, 1.0)], START)
     rec = run(ex, settle_gripper=False)
     assert same_pose(rec.poses[-1], START)
 

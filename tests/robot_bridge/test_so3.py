@@ -1,7 +1,8 @@
 """The hot-path quaternion helpers agree with geometry.pose."""
 
 import numpy as np
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from geometry import pose as P
 from services.robot_bridge.motion import _so3

@@ -4,9 +4,12 @@ import msgpack
 import numpy as np
 import pytest
 
-from schemas import codec, messages as m
+from schemas import codec
+from schemas import messages as m
 from schemas.errors import DecodeError
 from schemas.examples import all_examples, servo_chunk
+
+SERVO_VERSION = m.ServoChunk.VERSION
 
 
 def test_every_model_has_an_example_and_a_unique_schema():
@@ -36,15 +39,15 @@ def _chunk_body(**override):
     (codec.encode(servo_chunk())[:-7], "malformed"),  # truncated
     (msgpack.packb({"a": 1}), "malformed"),
     (_envelope("robot.cmd.teleport", 1, {}), "unknown_schema"),
-    (_envelope("robot.cmd.servo", 2, _chunk_body()), "wrong_version"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(dt="fast")), "invalid"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(epoch=-1)), "invalid"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(steps=[[math.nan, 0, 0, 0, 0, 0, 0]])), "invalid"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(steps=[[0, math.inf, 0, 0, 0, 0, 0]])), "invalid"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(steps=[[0.3, 0, 0, 0, 0, 0, 0]])), "invalid"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(steps=[[0, 0, 0, 0, 0, 0, 7.0]])), "invalid"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(steps=[[0, 0, 0]])), "invalid"),
-    (_envelope("robot.cmd.servo", 1, _chunk_body(extra_field=1)), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION + 1, _chunk_body()), "wrong_version"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(dt="fast")), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(epoch=-1)), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(steps=[[math.nan, 0, 0, 0, 0, 0, 0]])), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(steps=[[0, math.inf, 0, 0, 0, 0, 0]])), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(steps=[[0.3, 0, 0, 0, 0, 0, 0]])), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(steps=[[0, 0, 0, 0, 0, 0, 7.0]])), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(steps=[[0, 0, 0]])), "invalid"),
+    (_envelope("robot.cmd.servo", SERVO_VERSION, _chunk_body(extra_field=1)), "invalid"),
     (codec.encode(m.StatusQuery()), "unexpected_schema"),
 ])
 def test_rejections(payload, kind):
@@ -55,7 +58,7 @@ def test_rejections(payload, kind):
 
 def test_random_bytes_never_escape_as_other_errors():
     rng = np.random.default_rng(0)
-    for n in range(500):
+    for _n in range(500):
         payload = rng.integers(0, 256, size=int(rng.integers(0, 200)), dtype=np.uint8).tobytes()
         with pytest.raises(DecodeError):
             codec.decode(payload, m.ServoChunk)

@@ -4,7 +4,8 @@
 
 Prints physics steps/s with and without contacts, render ms/frame per camera, size and mode, the
 reference skills' success on 20 held-out placements, and the pre-grasp tolerance found by scanning
-start offsets.
+start offsets. The skills run through the bridge's motion executor (``tests/sim/executor.py``); the
+live cell's real-time factor and drop-monitor latency are ``selfvla bench sim``.
 
 The start-offset grid (the measurement behind ``Task.tolerance``) on its own:
 
@@ -90,17 +91,21 @@ def tolerance_scan(cell: SimCell, task: str) -> dict:
     return result
 
 
-GRID_PLACEMENTS = (("paper8", 0), ("paper8", 3), ("paper8", 4), ("paper8", 7), ("test", 1000), ("test", 1003), ("test", 1007), ("test", 1012))
-STAGE_FLAGS = {"cpu": (("L", "lever_unlocked"), ("B", "bracket_open"), ("O", "component_out_of_seat"), ("P", "component_placed")),
+GRID_PLACEMENTS = (("paper8", 0), ("paper8", 3), ("paper8", 4), ("paper8", 7),
+                   ("test", 1000), ("test", 1003), ("test", 1007), ("test", 1012))
+STAGE_FLAGS = {"cpu": (("L", "lever_unlocked"), ("B", "bracket_open"), ("O", "component_out_of_seat"),
+                       ("P", "component_placed")),
                "ram": (("O", "component_out_of_seat"), ("P", "component_placed"))}
 _GRID_CELL: SimCell | None = None
 
 
 def grid_offsets(radius_mm: float, yaw_deg: float) -> list[tuple[float, float, float]]:
     """(dx mm, dy mm, dyaw deg): the 3 x 3 x 3 grid, then the pure offsets 1.5x further along each axis."""
-    grid = list(itertools.product((-radius_mm, 0.0, radius_mm), (-radius_mm, 0.0, radius_mm), (-yaw_deg, 0.0, yaw_deg)))
+    grid = list(itertools.product((-radius_mm, 0.0, radius_mm), (-radius_mm, 0.0, radius_mm),
+                                  (-yaw_deg, 0.0, yaw_deg)))
     far = 1.5 * radius_mm, 1.5 * yaw_deg
-    axes = [(s * far[0], 0.0, 0.0) for s in (-1, 1)] + [(0.0, s * far[0], 0.0) for s in (-1, 1)] + [(0.0, 0.0, s * far[1]) for s in (-1, 1)]
+    axes = [(s * far[0], 0.0, 0.0) for s in (-1, 1)] + [(0.0, s * far[0], 0.0) for s in (-1, 1)] \
+        + [(0.0, 0.0, s * far[1]) for s in (-1, 1)]
     return grid + axes
 
 
@@ -114,7 +119,8 @@ def _grid_episode(job: tuple[str, str, int, tuple[float, float, float]]) -> str:
     return code if success(truth) == truth["component_placed"] else code + "!"
 
 
-def tolerance_grid(task: str, radius_mm: float, yaw_deg: float, placements=GRID_PLACEMENTS, workers: int = 1, on_row=None) -> dict:
+def tolerance_grid(task: str, radius_mm: float, yaw_deg: float, placements=GRID_PLACEMENTS, workers: int = 1,
+                   on_row=None) -> dict:
     """Success codes per (offset, placement) of the reference skill started off the pre-grasp pose;
     ``on_row(offset, codes)`` is called as each offset's row completes."""
     offsets = grid_offsets(radius_mm, yaw_deg)
@@ -145,7 +151,8 @@ def print_grid(task: str, radius_mm: float, yaw_deg: float, placements=GRID_PLAC
     def row(off, codes):
         dx, dy, dyaw = off
         ok = sum(c == full for c in codes)
-        print(f"{dx:6.1f} {dy:6.1f} {dyaw:5.1f}  " + " ".join(c.rjust(width) for c in codes) + f"  {ok}/{len(codes)}", flush=True)
+        cells = " ".join(c.rjust(width) for c in codes)
+        print(f"{dx:6.1f} {dy:6.1f} {dyaw:5.1f}  {cells}  {ok}/{len(codes)}", flush=True)
 
     table = tolerance_grid(task, radius_mm, yaw_deg, placements, workers, on_row=row)
     total = sum(c == full for codes in table.values() for c in codes)

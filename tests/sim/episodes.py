@@ -10,6 +10,7 @@ from geometry import pose as P
 from schemas.messages import MotionProgress
 from services.robot_bridge.sim.cell import SimCell
 from services.robot_bridge.sim.placements import Placement
+from services.robot_bridge.sim.tasks.base import Task
 
 from .executor import Executor
 
@@ -23,13 +24,17 @@ def offset_pose(pose: np.ndarray, dx: float = 0.0, dy: float = 0.0, dyaw_deg: fl
     return P.compose(pose, delta)
 
 
-def resolved_waypoints(cell: SimCell, placement: Placement, start: np.ndarray) -> tuple[list[dict], int, int]:
-    skill = cell.task.reference_skill(placement)
-    nominal = cell.task.pregrasp_pose(placement)
+def skill_waypoints(task: Task, placement: Placement, start: np.ndarray) -> tuple[list[dict], int, int]:
+    """The task's reference skill started at ``start``: waypoint dicts, pick index, placement start."""
+    skill = task.reference_skill(placement)
     wps = skill.as_dicts()
-    for wp, rel in zip(wps, skill.relative_poses(nominal), strict=False):  # the placement stays absolute
+    for wp, rel in zip(wps, skill.relative_poses(task.pregrasp_pose(placement)), strict=False):  # placement: absolute
         wp["pose"] = P.compose(start, rel)
     return wps, skill.pick_index, skill.place_start
+
+
+def resolved_waypoints(cell: SimCell, placement: Placement, start: np.ndarray) -> tuple[list[dict], int, int]:
+    return skill_waypoints(cell.task, placement, start)
 
 
 def approach(ex: Executor, start: np.ndarray) -> MotionProgress:

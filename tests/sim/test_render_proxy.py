@@ -54,7 +54,8 @@ def test_the_gripper_is_drawn_from_lighter_copies_with_the_same_images_and_physi
         drawn = lambda m: sum(faces(m, g) for g in range(m.ngeom)  # noqa: E731
                               if m.geom_group[g] == COLLISION_GROUP and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH)
         assert drawn(m1) < 0.45 * drawn(m0)
-        proxies = [g for g in range(m1.ngeom) if (mujoco.mj_id2name(m1, mujoco.mjtObj.mjOBJ_GEOM, g) or "").endswith("/render")]
+        proxies = [g for g in range(m1.ngeom)
+                   if (mujoco.mj_id2name(m1, mujoco.mjtObj.mjOBJ_GEOM, g) or "").endswith("/render")]
         assert proxies and all(m1.geom_contype[g] == 0 and m1.geom_conaffinity[g] == 0 for g in proxies)
         assert np.sum(m1.geom_group == HIDDEN_GROUP) == len(proxies)
         np.testing.assert_allclose(m1.body_mass, m0.body_mass)

@@ -3,7 +3,6 @@ steps on; closing it ends the thread."""
 
 import threading
 
-import mujoco
 import numpy as np
 
 from services.robot_bridge.sim.cell import SimCell

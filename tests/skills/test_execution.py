@@ -2,8 +2,7 @@ import numpy as np
 import pytest
 
 from schemas.messages import DropEvent, MotionProgress, RobotState
-from services.skills.execution import (ExecutionError, PublishStatus, SendPath, SetDropMonitor, SkillExecution,
-                                       StopArm)
+from services.skills.execution import ExecutionError, PublishStatus, SendPath, SetDropMonitor, SkillExecution, StopArm
 
 from .factory import make_skill
 

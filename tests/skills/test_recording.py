@@ -37,7 +37,7 @@ def test_replaying_from_the_recording_start_reproduces_the_recorded_poses():
     points = _reference()
     skill = skill_from_recording(points, START, place_start=4, info=INFO)
     sent = [np.array(w.pose) for s in full_path(skill, START) for w in s.waypoints]
-    for pose, point in zip(sent, points):
+    for pose, point in zip(sent, points, strict=True):
         assert np.allclose(pose[:3], point["pose"][:3], atol=1e-12)
 
 
@@ -77,7 +77,7 @@ def test_every_dropped_point_lies_within_tolerance_of_the_kept_path(xyz, toleran
     poses = np.array([[*p, *DOWN] for p in xyz])
     kept = simplify(poses, {len(poses) // 2}, tolerance, 0.01)
     assert {0, len(poses) // 2, len(poses) - 1} <= set(kept)
-    for a, b in zip(kept, kept[1:]):
+    for a, b in zip(kept, kept[1:], strict=False):
         for i in range(a + 1, b):
             assert _distance_to_segment(poses[i][:3], poses[a][:3], poses[b][:3]) <= tolerance + 1e-12
 
@@ -98,5 +98,5 @@ def test_save_and_load(tmp_path):
 def test_relative_poses_use_the_pose_algebra():
     points = _reference()
     skill = skill_from_recording(points, START, place_start=4, info=INFO)
-    for w, p in zip(skill.relative, points):
+    for w, p in zip(skill.relative, points, strict=False):
         assert np.allclose(w.pose, P.relative(START, p["pose"]))

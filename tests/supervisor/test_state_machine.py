@@ -3,8 +3,15 @@ from dataclasses import dataclass
 import pytest
 
 from schemas.messages import Mode, SkillFailure
-from services.supervisor.state_machine import (Announce, FinishEpisode, InvokeSkill, LoopConfig, RecordTimeline,
-                                               StopArm, SupervisorStateMachine)
+from services.supervisor.state_machine import (
+    Announce,
+    FinishEpisode,
+    InvokeSkill,
+    LoopConfig,
+    RecordTimeline,
+    StopArm,
+    SupervisorStateMachine,
+)
 
 SERVICES = ("robot_bridge", "planner", "skills", "corrector")
 

@@ -11,16 +11,15 @@ from geometry import pose as P
 from schemas.errors import ConfigError
 from schemas.examples import robot_state
 from schemas.messages import STOP_TOKEN, CameraImage, Observation
+from selfvla.record import RecordConfig, record
+from tests.tiny import tiny_cell
 from vla.backends.torch_policy import TorchBackend
 from vla.compact.checkpoint import Checkpoint, CompactPolicy
 from vla.compact.features import STATE_DIM, crop_window, state_features, token_batch, tokens, view_images
 from vla.compact.model import CompactVLA, CropConfig, ModelConfig, parameter_count
-from vla.data.episode import encode_jpeg
 from vla.compact.train import TrainConfig, chunk_targets, train
-from selfvla.record import RecordConfig, record
-from tests.tiny import tiny_cell
 from vla.data.cli import build
-from vla.data.episode import PHASES, list_episodes, read_episode
+from vla.data.episode import PHASES, encode_jpeg, list_episodes, read_episode
 
 TINY = RecordConfig(stop_after="approach", noise_m=0.002)
 
@@ -97,8 +96,8 @@ def test_chunk_targets_pad_without_motion_and_keep_the_stop_token():
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("compact")
-    summary = record("ram", 2, tmp / "raw", placements="random", failure_share=0.0, config=TINY, cell_config=tiny_cell(),
-                     progress=False)
+    summary = record("ram", 2, tmp / "raw", placements="random", failure_share=0.0, config=TINY,
+                     cell_config=tiny_cell(), progress=False)
     built = build([str(tmp / "raw")], str(tmp / "ds"), hz=[10], kinds=["planner", "e2e"])
     out = tmp / "planner.pt"
     result = train("planner", [tmp / "ds" / "planner_10hz"], out, 10.0, ModelConfig(image_size=32),
@@ -130,7 +129,8 @@ def test_training_lowers_the_loss_and_writes_a_complete_checkpoint(trained):
 
 def _observation(ep, k: int, cameras=("wrist", "side")) -> Observation:
     f = ep.frames
-    state = robot_state().model_copy(update={"tcp_pose": f["tcp"][k].tolist(), "gripper_width": float(f["gripper_width"][k])})
+    state = robot_state().model_copy(
+        update={"tcp_pose": f["tcp"][k].tolist(), "gripper_width": float(f["gripper_width"][k])})
     images = [CameraImage(camera=c, width=64, height=64, jpeg=ep.images[c][k]) for c in cameras]
     return Observation(t=float(f["t"][k]), seq=k, state=state, images=images)
 

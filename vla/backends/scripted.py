@@ -194,7 +194,8 @@ class ScriptedCorrector:
             return
         moved, turned = error(np.asarray(self._previous.component_pose), np.asarray(truth.component_pose))
         speed = moved / (truth.t - self._previous.t)
-        still = speed < self.config.rest_speed and turned / (truth.t - self._previous.t) < self.config.rest_angular_speed
+        still = (speed < self.config.rest_speed
+                 and turned / (truth.t - self._previous.t) < self.config.rest_angular_speed)
         self._rest = self._rest + 1 if still else 0
 
     @property
@@ -259,7 +260,8 @@ class ScriptedCorrector:
         width = obs.state.gripper_width
         settled = self._last_width is not None and abs(width - self._last_width) < c.settle_width_m
         self._last_width = width
-        if obs.state.gripper_command >= 1.0 and self._hold >= c.close_hold_steps and (settled or self._hold >= c.close_max_steps):
+        if (obs.state.gripper_command >= 1.0 and self._hold >= c.close_hold_steps
+                and (settled or self._hold >= c.close_max_steps)):
             self._stage = "lift"
             return self._lift(tcp, obs)
         self._hold += 1

@@ -30,8 +30,9 @@ class Normalization:
         return {k: np.asarray(v, dtype=float).tolist() for k, v in self.__dict__.items()}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Normalization":
-        return cls(**{k: np.asarray(d[k], dtype=np.float32) for k in ("state_mean", "state_std", "action_mean", "action_std")})
+    def from_dict(cls, d: dict) -> Normalization:
+        return cls(**{k: np.asarray(d[k], dtype=np.float32)
+                      for k in ("state_mean", "state_std", "action_mean", "action_std")})
 
 
 @dataclass
@@ -54,7 +55,7 @@ class Checkpoint:
         return path
 
     @classmethod
-    def load(cls, path: str | Path) -> "Checkpoint":
+    def load(cls, path: str | Path) -> Checkpoint:
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"checkpoint {path} does not exist")
@@ -89,7 +90,7 @@ class CompactPolicy:
         self._text = torch.zeros((1, 1), dtype=torch.long)
 
     @classmethod
-    def load(cls, path: str | Path, threads: int | None = 1, stop_probability: float = 0.5) -> "CompactPolicy":
+    def load(cls, path: str | Path, threads: int | None = 1, stop_probability: float = 0.5) -> CompactPolicy:
         return cls(Checkpoint.load(path), threads, stop_probability)
 
     def set_instruction(self, instruction: str) -> None:

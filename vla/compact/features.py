@@ -72,6 +72,6 @@ def tokens(instruction: str, buckets: int) -> list[int]:
 def token_batch(instructions: list[str], buckets: int) -> np.ndarray:
     ids = [tokens(s, buckets) for s in instructions]
     out = np.zeros((len(ids), max(len(i) for i in ids)), dtype=np.int64)
-    for row, i in zip(out, ids):
+    for row, i in zip(out, ids, strict=True):
         row[: len(i)] = i
     return out

@@ -91,9 +91,11 @@ class CompactVLA(nn.Module):
         self.actions = nn.Linear(config.hidden, config.chunk_steps * config.action_dim)
         self.stop = nn.Linear(config.hidden, config.chunk_steps)
 
-    def forward(self, images: torch.Tensor, state: torch.Tensor, text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """images (B, views, 3, H, W) float [0, 1] (the cameras, then the crops); state (B, STATE_DIM) normalised; text (B, L) ids.
-        Returns normalised actions (B, steps, action_dim) and stop logits (B, steps)."""
+    def forward(self, images: torch.Tensor, state: torch.Tensor,
+                text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """images (B, views, 3, H, W) float [0, 1] (the cameras, then the crops); state (B, STATE_DIM)
+        normalised; text (B, L) ids. Returns normalised actions (B, steps, action_dim) and stop logits
+        (B, steps)."""
         feats = [enc(images[:, i]) for i, enc in enumerate(self.encoders)]
         h = self.trunk(torch.cat(feats + [self.text(text), state], dim=1))
         c = self.config

@@ -75,7 +75,8 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
     if not found:
         raise DataError(f"no dataset episodes in {[str(d) for d in data_dirs]}")
     if not {*model.cameras, *(c.camera for c in model.crops)} <= set(CAMERAS):
-        raise DataError(f"cameras {model.cameras} (crops {[c.camera for c in model.crops]}) not in the recordings' {CAMERAS}")
+        raise DataError(f"cameras {model.cameras} (crops {[c.camera for c in model.crops]}) "
+                        f"not in the recordings' {CAMERAS}")
     parts: dict[str, list] = {k: [] for k in ("images", "state", "actions", "stop", "instruction", "episode")}
     fps, tasks = set(), set()
     for index, (_, path) in enumerate(tqdm(found, desc="load", unit="ep", disable=not progress)):
@@ -178,7 +179,8 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
     batches = _Batches(samples, norm)
     model = CompactVLA(model_config)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
     rng = np.random.default_rng(config.seed)
     log_path = Path(out).with_suffix(".train.jsonl")
     log_path.parent.mkdir(parents=True, exist_ok=True)

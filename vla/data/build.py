@@ -33,7 +33,7 @@ def runs(mask: np.ndarray) -> list[tuple[int, int]]:
     """Maximal runs [start, end) where the boolean mask (N,) is true."""
     m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(m[1:] != m[:-1])
-    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2])]
+    return [(int(a), int(b)) for a, b in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def phase_segments(episode: Episode, phase: str) -> list[tuple[int, int]]:
@@ -59,12 +59,13 @@ def pick_and_lift_segments(episode: Episode) -> list[tuple[int, int]]:
 
 def correction_segments(episode: Episode) -> list[tuple[int, int]]:
     """The correction segments that ended holding the component (the recorder notes it at each
-    corrector stop token from the cell's ground truth: a data-curation label no policy sees)."""
+    corrector stop token from the cell's ground truth, in ``Episode.privileged``: a data-curation label no policy
+    sees)."""
     found = phase_segments(episode, "correction")
     held = episode.privileged.get("correction_held")
-    if held is None:  # recorded before the label existed
+    if held is None:  # no ground truth (a real cell): every correction is kept
         return found
-    return [s for s, ok in zip(found, held) if ok]
+    return [s for s, ok in zip(found, held, strict=False) if ok]
 
 
 def with_stop(episode: Episode, n: int = STOP_FRAMES) -> Episode:
@@ -168,7 +169,8 @@ def dataset_episodes(kind: str, raw: Episode) -> list[Episode]:
         parts = [(s, "correction") for s in correction_segments(raw)]
         parts += [(s, "pick_and_lift") for s in pick_and_lift_segments(raw)]
     elif kind == "e2e":  # whole episodes only: not those a recording cut short (--stop-after)
-        return [] if raw.meta.get("ended_because", "").startswith("stopped after") else [raw.select(np.arange(len(raw)))]
+        return ([] if raw.meta.get("ended_because", "").startswith("stopped after")
+                else [raw.select(np.arange(len(raw)))])
     else:
         raise DataError(f"unknown dataset kind {kind!r}; have {KINDS}")
     out = []
@@ -209,7 +211,7 @@ def _build_one(kind: str, hz: int, raws, dest: Path) -> BuiltDataset:
 
         shutil.rmtree(old)
     index, written, frames, held_out = 0, [], 0, 0
-    for raw_dir, raw_index, path in raws:
+    for _raw_dir, raw_index, path in raws:
         raw = read_episode(path)
         if in_test_region(raw.meta):
             held_out += 1  # recorded before the split moved, or by hand: never train on test placements
@@ -229,7 +231,8 @@ def _build_one(kind: str, hz: int, raws, dest: Path) -> BuiltDataset:
             written.append(Episode(ep.frames, {}, ep.meta))
             frames += len(ep)
             index += 1
-    info = {"kind": kind, "fps": hz, "episodes": index, "frames": frames, "skipped_test_placements": held_out, "stop_frames": STOP_FRAMES if kind != "e2e" else 0,
+    info = {"kind": kind, "fps": hz, "episodes": index, "frames": frames, "skipped_test_placements": held_out,
+            "stop_frames": STOP_FRAMES if kind != "e2e" else 0,
             "state": ["x", "y", "z", "rx", "ry", "rz", "gripper_width"],
             "action": ["dx", "dy", "dz", "drx", "dry", "drz", "gripper"]}
     (dest / "info.json").write_text(json.dumps(info, indent=2) + "\n", encoding="utf-8")

@@ -2,8 +2,9 @@
 concatenated, with offsets, exactly as the bridge published them), ``meta.json``, ``bus.msgpack`` (the
 episode's other bus messages as they were on the wire: mode announcements, servo chunks, paths, stop
 tokens, skill status, drop events, refusals, the report) and ``privileged.json`` (labels from the
-simulation's ground truth, for data curation only: no policy input is ever made from them). Written to a temporary directory first and moved into
-place with ``os.replace``, so a directory named ``episode_NNNNNN`` is always complete.
+simulation's ground truth, for data curation only: no policy input is ever made from them). Written to a
+temporary directory first and moved into place with ``os.replace``, so a directory named
+``episode_NNNNNN`` is always complete.
 
 Frame arrays (N frames):
   t (N,) s | joints (N, 6) rad | tcp (N, 6) UR pose | gripper_width (N,) m | gripper_command (N,) 0..1
@@ -51,7 +52,7 @@ class Episode:
     def __len__(self) -> int:
         return len(self.frames["t"])
 
-    def select(self, index: np.ndarray) -> "Episode":
+    def select(self, index: np.ndarray) -> Episode:
         """The frames at ``index`` (int array), same meta."""
         index = np.asarray(index, dtype=int)
         return Episode({k: v[index] for k, v in self.frames.items()},
@@ -129,7 +130,7 @@ def read_episode(path: Path, images: bool = True, bus: bool = False) -> Episode:
             with np.load(path / "images.npz") as f:
                 for cam in sorted({k.rsplit("_", 1)[0] for k in f.files}):
                     off, flat = f[f"{cam}_offsets"], f[f"{cam}_jpeg"].tobytes()
-                    imgs[cam] = [flat[a:b] for a, b in zip(off[:-1], off[1:])]
+                    imgs[cam] = [flat[a:b] for a, b in zip(off[:-1], off[1:], strict=False)]
     except (OSError, KeyError, ValueError) as exc:
         raise DataError(f"{path}: cannot read episode: {exc}") from None
     return Episode(frames, imgs, meta, privileged, messages)

@@ -30,8 +30,17 @@ from geometry import pose as P
 from schemas import codec
 from schemas.errors import DecodeError
 from schemas.keys import Keys
-from schemas.messages import (EpisodeReport, GroundTruth, Message, Mode, ModeAnnouncement, Observation, ServoChunk,
-                              SkillStatus, StopTokenEvent)
+from schemas.messages import (
+    EpisodeReport,
+    GroundTruth,
+    Message,
+    Mode,
+    ModeAnnouncement,
+    Observation,
+    ServoChunk,
+    SkillStatus,
+    StopTokenEvent,
+)
 
 from .episode import PHASES, SEGMENTS, Episode
 from .errors import DataError
@@ -188,7 +197,7 @@ def _frame_arrays(framed: list[tuple[Observation, int]], phase_of: dict[int, str
     cmd = np.array([s.commanded_tcp_pose if s.commanded_tcp_pose is not None else s.tcp_pose for s in states])
     gripper_command = np.array([s.gripper_command for s in states])
     segments = [_segment_at(s.t, statuses) if announcements[e].mode is Mode.SKILL else "none"
-                for s, e in zip(states, epochs)]
+                for s, e in zip(states, epochs, strict=True)]
     return {
         "t": np.array([s.t for s in states]), "joints": np.array([s.joints for s in states]),
         "tcp": np.array([s.tcp_pose for s in states]), "gripper_width": np.array([s.gripper_width for s in states]),

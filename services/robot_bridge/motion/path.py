@@ -17,8 +17,8 @@ Cartesian acceleration is continuous through a blend.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Sequence
 
 import numpy as np
 

@@ -157,7 +157,7 @@ def _rest_times(path: Path, timed: list, rests: list[bool]) -> list[Rest]:
     knot_t = [t.t0 for t in timed] + [sum(t.duration for t in timed)]
     node_s = [n.s for n in path.nodes]
     out = []
-    for s, t, rest in zip(knot_s, knot_t, rests):
+    for s, t, rest in zip(knot_s, knot_t, rests, strict=True):
         if rest:
             i = min(bisect.bisect_left(node_s, s - KNOT_MATCH), len(node_s) - 1)
             out.append(Rest(t, path.nodes[i]))

@@ -17,7 +17,12 @@ from ruckig import InputParameter, Ruckig, RuckigError, Trajectory
 from services.robot_bridge.motion.errors import PlanningFailed
 from services.robot_bridge.motion.limits import MotionLimits
 from services.robot_bridge.motion.path import (
-    SMOOTHSTEP_MAX_CURVE, SMOOTHSTEP_MAX_SLOPE, BlendPiece, LinePiece, Path, Segment,
+    SMOOTHSTEP_MAX_CURVE,
+    SMOOTHSTEP_MAX_SLOPE,
+    BlendPiece,
+    LinePiece,
+    Path,
+    Segment,
 )
 
 FEASIBILITY_MARGIN = 1e-6  # relative slack left in each span's velocity change distance
@@ -61,7 +66,7 @@ def spans_of(path: Path, limits: MotionLimits) -> tuple[list[Span], list[bool]]:
 def knot_velocities(spans: list[Span], rests: list[bool]) -> list[float]:
     """Knot velocities: the adjacent spans' caps, 0 at rests, lowered until every span is feasible."""
     caps = [min([s.vmax for s in spans[max(k - 1, 0): k + 1]]) for k in range(len(spans) + 1)]
-    v = [0.0 if rest else cap for rest, cap in zip(rests, caps)]
+    v = [0.0 if rest else cap for rest, cap in zip(rests, caps, strict=True)]
     for k in reversed(range(len(spans))):
         v[k] = min(v[k], _reachable(v[k + 1], spans[k]))
     for k in range(len(spans)):

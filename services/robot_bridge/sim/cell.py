@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from geometry import pose as P
-from schemas.messages import Task
+from schemas.messages import Task as TaskName  # the task literal; `Task` below is the sim task class
 
 from . import frames
 from .arm import ArmController
@@ -36,11 +36,10 @@ from .scene import (
     fingertip_below_tcp,
 )
 from .tasks.base import GraspContacts, Task
-from .tasks.grasp import free_grasp_candidates
 from .tasks.cpu import CpuTask
+from .tasks.grasp import free_grasp_candidates
 from .tasks.ram import RamTask
 
-TaskName = Task
 CameraName = Literal["wrist", "side"]
 
 # Menagerie's "home" keyframe seeds the IK for our home: TCP 30 cm above the board centre, pointing down.
@@ -285,7 +284,8 @@ class SimCell:
         rot = P.rotvec_to_matrix(pose[3:6])
         tips = pose[:3] + rot[:, 2] * fingertip_below_tcp(width)
         start_z = pose[2] + _FINGER_RAY_START
-        across_points = max(2, int(np.ceil((_FINGER_OPEN_HALF + _FINGER_OUTSIDE - width / 2) / _FINGER_RAY_SPACING)) + 1)
+        across_points = max(
+            2, int(np.ceil((_FINGER_OPEN_HALF + _FINGER_OUTSIDE - width / 2) / _FINGER_RAY_SPACING)) + 1)
         along_points = int(np.ceil(2 * _FINGER_HALF_WIDTH / _FINGER_RAY_SPACING)) + 1
         for side in (-1.0, 1.0):
             for across in np.linspace(width / 2 + 0.002, _FINGER_OPEN_HALF + _FINGER_OUTSIDE, across_points):
@@ -409,7 +409,9 @@ class SimCell:
         self._pushes = [
             p
             for p in self._pushes
-            if p.until > self.time and np.linalg.norm(self.data.xpos[p.body] - tcp) < release and p.free_steps < _POKE_FREE_STEPS
+            if p.until > self.time
+            and np.linalg.norm(self.data.xpos[p.body] - tcp) < release
+            and p.free_steps < _POKE_FREE_STEPS
         ]
         for push in self._pushes:
             xfrc[push.body, :3] += self._poke(push)

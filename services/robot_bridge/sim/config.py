@@ -30,7 +30,8 @@ class SimConfig(BaseModel):
     # Integral action (1/s) makes the arm stiff under contact loads, like a real UR's position control:
     # with 60/s a gripper closing 3 mm off-centre on the RAM module deflects the TCP ~1.2 mm (5/s: ~2 mm).
     servo_integral_gain: float = Field(60.0, ge=0.0)
-    servo_integral_limit: float = Field(0.05, ge=0.0)  # rad of ctrl offset (100 N m on the big joints, 25 N m on the wrist)
+    # rad of ctrl offset (100 N m on the big joints, 25 N m on the wrist)
+    servo_integral_limit: float = Field(0.05, ge=0.0)
     gravity_compensation: bool = True  # cancel gravity on arm and gripper bodies (qfrc through actuators)
 
     # Gripper.

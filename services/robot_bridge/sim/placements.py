@@ -28,7 +28,8 @@ BOX = (0.02, 0.18, -0.52, -0.38)
 YAW_DEG = 20.0
 CELLS = (4, 4, 4)  # x, y, yaw
 PAPER8_CLEARANCE = (0.01, 3.0)  # m, deg: test samples keep this far from the paper8 placements
-_PAPER8_XY = ((0.05, -0.41), (0.15, -0.41), (0.05, -0.49), (0.15, -0.49), (0.10, -0.45), (0.03, -0.45), (0.17, -0.45), (0.10, -0.51))
+_PAPER8_XY = ((0.05, -0.41), (0.15, -0.41), (0.05, -0.49), (0.15, -0.49),
+              (0.10, -0.45), (0.03, -0.45), (0.17, -0.45), (0.10, -0.51))
 _PAPER8_YAW = (0.0, 10.0, -10.0, 15.0, -15.0, 5.0, -5.0, 0.0)
 
 
@@ -72,7 +73,8 @@ def split_of(placement: Placement) -> Split | None:
         return None
     if _cell_index_sum(p) % 3 != 0:
         return "train"
-    near_paper8 = any(np.hypot(p.x - q.x, p.y - q.y) < PAPER8_CLEARANCE[0] and abs(p.yaw_deg - q.yaw_deg) < PAPER8_CLEARANCE[1]
+    near_paper8 = any(np.hypot(p.x - q.x, p.y - q.y) < PAPER8_CLEARANCE[0]
+                      and abs(p.yaw_deg - q.yaw_deg) < PAPER8_CLEARANCE[1]
                       for q in paper8())
     return None if near_paper8 else "test"
 

@@ -19,9 +19,13 @@ ARM_PREFIX = "ur5e/"
 GRIPPER_PREFIX = "gripper/"
 ARM_JOINTS = tuple(
     ARM_PREFIX + n
-    for n in ("shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint")
+    for n in (
+        "shoulder_pan_joint", "shoulder_lift_joint", "elbow_joint", "wrist_1_joint", "wrist_2_joint", "wrist_3_joint"
+    )
 )
-ARM_ACTUATORS = tuple(ARM_PREFIX + n for n in ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3"))
+ARM_ACTUATORS = tuple(
+    ARM_PREFIX + n for n in ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+)
 GRIPPER_ACTUATOR = GRIPPER_PREFIX + "fingers_actuator"
 GRIPPER_DRIVER_JOINT = GRIPPER_PREFIX + "right_driver_joint"
 GRIPPER_BASE_BODY = GRIPPER_PREFIX + "base"

@@ -134,7 +134,8 @@ class Task(abc.ABC):
             if model.body_parentid[b] in bodies:
                 bodies.add(b)
         self._park_geoms = np.array([g for g in range(model.ngeom) if model.geom_bodyid[g] in bodies], dtype=int)
-        self._park_flags = (model.geom_contype[self._park_geoms].copy(), model.geom_conaffinity[self._park_geoms].copy())
+        self._park_flags = (model.geom_contype[self._park_geoms].copy(),
+                            model.geom_conaffinity[self._park_geoms].copy())
         self._park_component = model.body(self.component_body).id
 
     def set_parked(self, model: mujoco.MjModel, parked: bool) -> None:

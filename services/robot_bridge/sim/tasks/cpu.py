@@ -31,7 +31,18 @@ from geometry import pose as P
 from .. import frames
 from ..placements import Placement
 from ..scene import BOARD_TOP_Z, FINGERTIP_BELOW_TCP_CLOSED
-from .base import HARD_CONTACT, GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
+from .base import (
+    HARD_CONTACT,
+    GraspContacts,
+    PregraspTolerance,
+    ReferenceSkill,
+    Task,
+    Waypoint,
+    body_pose,
+    placement_frame,
+    set_free_body,
+    set_static_body,
+)
 from .grasp import free_grasp_pose
 from .tray import Tray
 
@@ -136,7 +147,8 @@ class CpuTask(Task):
         self._build_lever(socket)
         cpu = spec.worldbody.add_body(name=self.component_body)
         cpu.add_freejoint(name="cpu_free")
-        cpu.add_geom(name="cpu_plate", type=_BOX, size=list(CPU_HALF), mass=CPU_MASS, rgba=[0.75, 0.7, 0.3, 1], friction=list(CPU_FRICTION), **HARD_CONTACT)
+        cpu.add_geom(name="cpu_plate", type=_BOX, size=list(CPU_HALF), mass=CPU_MASS, rgba=[0.75, 0.7, 0.3, 1],
+                     friction=list(CPU_FRICTION), **HARD_CONTACT)
         TRAY.build(spec)
 
     @staticmethod
@@ -150,7 +162,8 @@ class CpuTask(Task):
         seg = (inner - NOTCH_HALF) / 2.0
         for sx in (-1, 1):  # corner segments on the +-y sides, leaving the finger notches open
             for sy in (-1, 1):
-                socket.add_geom(type=_BOX, size=[seg, t, POST_HEIGHT / 2.0], pos=[sx * (NOTCH_HALF + seg), sy * (inner_y + t), POST_HEIGHT / 2.0], rgba=rgba, **wall)
+                socket.add_geom(type=_BOX, size=[seg, t, POST_HEIGHT / 2.0],
+                                pos=[sx * (NOTCH_HALF + seg), sy * (inner_y + t), POST_HEIGHT / 2.0], rgba=rgba, **wall)
 
     @staticmethod
     def _build_hook(socket: mujoco.MjsBody) -> None:
@@ -190,7 +203,12 @@ class CpuTask(Task):
     def _build_bracket(socket: mujoco.MjsBody) -> None:
         bracket = socket.add_body(name="cpu_bracket", pos=list(BRACKET_HINGE))
         bracket.add_joint(
-            name="cpu_bracket_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0], range=[0.0, BRACKET_OPEN_LIMIT], damping=BRACKET_DAMPING, armature=1e-5
+            name="cpu_bracket_hinge",
+            type=mujoco.mjtJoint.mjJNT_HINGE,
+            axis=[0, -1, 0],
+            range=[0.0, BRACKET_OPEN_LIMIT],
+            damping=BRACKET_DAMPING,
+            armature=1e-5,
         )
         rgba = [0.7, 0.72, 0.75, 1]
         hx = -BRACKET_HINGE[0]
@@ -203,7 +221,8 @@ class CpuTask(Task):
             (40.0, 0.0, 16.0, 12.0),  # front tab, under the lever bar, out to the fin
         )
         for cx, cy, sx, sy in plates:
-            bracket.add_geom(type=_BOX, size=[sx * MM, sy * MM, BRACKET_HALF_THICKNESS], pos=[cx * MM + hx, cy * MM, 0.0], density=STEEL, rgba=rgba, **HARD_CONTACT)
+            bracket.add_geom(type=_BOX, size=[sx * MM, sy * MM, BRACKET_HALF_THICKNESS],
+                             pos=[cx * MM + hx, cy * MM, 0.0], density=STEEL, rgba=rgba, **HARD_CONTACT)
         fin_z0, fin_z1 = BRACKET_HINGE[2] + BRACKET_HALF_THICKNESS, FIN_TOP
         bracket.add_geom(
             name="cpu_bracket_fin",
@@ -244,7 +263,8 @@ class CpuTask(Task):
         rgba = [0.85, 0.85, 0.9, 1]
         bar_top = 2 * MM  # lever frame: the bar spans z = -2 .. 2 mm about the pivot
         bar_len = PADDLE_Y[0] - LEVER_PIVOT[1]
-        lever.add_geom(name="cpu_lever_bar", type=_BOX, size=[LEVER_BAR_HALF_WIDTH, bar_len / 2.0, 2 * MM], pos=[0, bar_len / 2.0, 0], density=STEEL, rgba=rgba, **HARD_CONTACT)
+        lever.add_geom(name="cpu_lever_bar", type=_BOX, size=[LEVER_BAR_HALF_WIDTH, bar_len / 2.0, 2 * MM],
+                       pos=[0, bar_len / 2.0, 0], density=STEEL, rgba=rgba, **HARD_CONTACT)
         px = [x - LEVER_PIVOT[0] for x in PADDLE_X]
         py = [y - LEVER_PIVOT[1] for y in PADDLE_Y]
         hy, cy = (py[1] - py[0]) / 2.0, (py[0] + py[1]) / 2.0
@@ -287,7 +307,8 @@ class CpuTask(Task):
         for joint in self._joints.values():
             data.qpos[joint.qposadr[0]] = 0.0
             data.qvel[joint.dofadr[0]] = 0.0
-        set_free_body(model, data, self._free, P.compose(self._frame, np.array([0, 0, CPU_HALF[2] + 0.1 * MM, 0, 0, 0])))
+        set_free_body(model, data, self._free,
+                      P.compose(self._frame, np.array([0, 0, CPU_HALF[2] + 0.1 * MM, 0, 0, 0])))
 
     def _angle(self, data: mujoco.MjData, name: str) -> float:
         return float(data.qpos[self._joints[name].qposadr[0]])

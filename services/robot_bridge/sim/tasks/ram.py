@@ -16,7 +16,18 @@ from geometry import pose as P
 from .. import frames
 from ..placements import Placement
 from ..scene import BOARD_TOP_Z
-from .base import HARD_CONTACT, GraspContacts, PregraspTolerance, ReferenceSkill, Task, Waypoint, body_pose, placement_frame, set_free_body, set_static_body
+from .base import (
+    HARD_CONTACT,
+    GraspContacts,
+    PregraspTolerance,
+    ReferenceSkill,
+    Task,
+    Waypoint,
+    body_pose,
+    placement_frame,
+    set_free_body,
+    set_static_body,
+)
 from .grasp import free_grasp_pose
 from .tray import Tray
 
@@ -135,7 +146,8 @@ class RamTask(Task):
     def grasp_pose(self, data: mujoco.MjData) -> np.ndarray:
         if not self.out_of_seat(data):
             return frames.tool_down(self._frame, [0.0, 0.0, GRASP_TCP_Z])
-        return free_grasp_pose(body_pose(data, self._module), MODULE_HALF, frames.tool_down(self._frame, [0.0, 0.0, GRASP_TCP_Z]))
+        return free_grasp_pose(body_pose(data, self._module), MODULE_HALF,
+                               frames.tool_down(self._frame, [0.0, 0.0, GRASP_TCP_Z]))
 
     def reference_skill(self, placement: Placement) -> ReferenceSkill:
         start = self.pregrasp_pose(placement)

@@ -27,7 +27,8 @@ class Tray:
     def build(self, spec: mujoco.MjSpec) -> None:
         body = spec.worldbody.add_body(name=self.name, pos=[*self.center, 0.0])
         half, t, h = self.inner_half, self.wall_thickness / 2.0, self.wall_height / 2.0
-        body.add_geom(type=_BOX, size=[half + 2 * t, half + 2 * t, self.floor_thickness / 2.0], pos=[0, 0, self.floor_thickness / 2.0], rgba=list(self.rgba))
+        body.add_geom(type=_BOX, size=[half + 2 * t, half + 2 * t, self.floor_thickness / 2.0],
+                      pos=[0, 0, self.floor_thickness / 2.0], rgba=list(self.rgba))
         z = self.floor_thickness + h
         for sx, sy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
             size = [t, half + 2 * t, h] if sx else [half, t, h]
@@ -36,4 +37,5 @@ class Tray:
     def contains(self, position: np.ndarray) -> bool:
         """A component centre inside the walls and below their top (it rests in the tray)."""
         dx, dy = np.abs(np.asarray(position[:2]) - np.array(self.center))
-        return bool(dx < self.inner_half and dy < self.inner_half and position[2] < self.floor_z + self.wall_height + 0.02)
+        return bool(dx < self.inner_half and dy < self.inner_half
+                    and position[2] < self.floor_z + self.wall_height + 0.02)
