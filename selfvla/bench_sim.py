@@ -12,17 +12,18 @@ session) and measure only what reaches a tool on the bus. They print numbers; th
 * :func:`drop_latency`: episodes with ``{"knock_out": "placement"}`` (the bridge knocks the part out of
   the fingers in the transport to the tray), RAM and CPU in turn, each aborted once its drop event is in.
   The knock-out itself is not on the bus; what is: the drop event (``robot/events/drop``, stamped with
-  the robot time of the monitor tick that fired), the robot state (``robot/state``, 100 Hz, TCP pose) and
-  the ground truth (``sim/truth``, component pose and ``component_held``). For these episodes the truth
-  is published every physics step (``robot_bridge.truth_hz`` set to the physics rate; 10 Hz by default,
-  too coarse for a latency of a few monitor periods). ``slip_to_event_ms``, on the robot clock: from
-  the slip to the drop event's ``t``. The slip: the first physics step at which the component sits
-  ``SLIP_MM`` away, in the TCP frame (the TCP pose interpolated between the 100 Hz states), from where
-  it sat ``SLIP_WINDOW_S`` earlier, when it was still held (truth ``component_held``: both pads on it).
-  A held part creeps far slower; the knock-out's poke drives it at up to 0.5 m/s relative to the
-  fingers, so the slip is the knock-out moment to within a few ms. (Not the release, when the pads
-  lose the part: the monitor's ``object_lost`` fires once the stalled fingers move again, often while
-  the part is still sliding between the pads.) Each event's ``reason`` is listed with its latency.
+  the robot time of the monitor tick that fired) and the ground truth (``sim/truth``: component pose,
+  ``component_held``). For these episodes the truth is published every physics step
+  (``robot_bridge.truth_hz`` set to the physics rate; at its default 10 Hz it could not time a latency
+  of a few monitor periods). ``knock_out_to_event_ms``, on the robot clock: from the knock-out to the
+  drop event's ``t``. The knock-out, from the truth: the first physics step of the last stretch of
+  steps (within ``SEARCH_S`` before the event, no gap over ``QUIET_S``) at which the component's
+  acceleration (second difference of its per-step position) exceeds ``KNOCK_OUT_ACCEL``, the part still
+  held at that first step. A held part moves with the TCP (at most the path's 2 m/s^2 in the
+  transport; the bridge caps any command at 3 m/s^2), while the knock-out's poke accelerates it at
+  50-250 m/s^2 from the step after the one the bridge issued it in, so the step found is the knock-out's
+  to within one physics step (2 ms). Each event lists its ``reason`` and the highest acceleration of
+  the held part before the knock-out (the margin to the threshold).
 
   ``monitor_period_ms``: wall-clock period of the 50 Hz monitor in ``realtime`` pacing, from one RAM
   knock-out episode: the monitor runs in the same control step as every second robot-state publication
@@ -39,7 +40,6 @@ from contextlib import contextmanager
 import numpy as np
 from tqdm import tqdm
 
-from geometry import pose as P
 from schemas import codec
 from schemas.messages import (
     ControlReply,
@@ -56,9 +56,9 @@ from selfvla.local_cell import LocalCell, local_cell
 from services.common.config import CellConfig, load_config
 from services.robot_bridge.service import BridgeConfig
 
-SLIP_MM = 0.5  # the component has slipped once it moved this far relative to the TCP ...
-SLIP_WINDOW_S = 0.02  # ... within this long (one monitor period)
-SLIP_SEARCH_S = 0.3  # the slip is looked for this far back from the drop event (robot time)
+KNOCK_OUT_ACCEL = 20.0  # m/s^2: the component accelerating harder than this has been knocked out
+SEARCH_S = 1.0  # the knock-out is looked for this far back from the drop event (robot time)
+QUIET_S = 0.02  # hard steps closer than this belong to one knock-out (the poke eases for a step or two)
 EPISODE_TIMEOUT_S = 900.0  # wall seconds an episode (or a knock-out) may take
 KNOCK_OUT = {"knock_out": "placement"}
 
@@ -126,7 +126,7 @@ def speed(task: str = "cpu", seed: int = 0, bridge: dict | None = None) -> dict:
     """Real-time factor and camera rate of one SELF-VLA episode in fast pacing (see the module doc);
     ``bridge``: settings of the bridge on top of the built-in cell's (e.g. its cameras)."""
     config = bench_cell("fast", **(bridge or {}))
-    bridge = config.section("robot_bridge", BridgeConfig)
+    obs_hz = config.section("robot_bridge", BridgeConfig).core.obs_hz
     with _cell(config, {"obs": "robot_obs", "report": "supervisor_status"}) as (running, tap):
         episode_id, wall0 = _start(running, task, seed, {})
         report = wait_for_report(running.session, config, episode_id, EPISODE_TIMEOUT_S)
@@ -139,19 +139,19 @@ def speed(task: str = "cpu", seed: int = 0, bridge: dict | None = None) -> dict:
     return {"task": task, "seed": seed, "final_success": report.final_success, "robot_s": round(robot, 2),
             "wall_s": round(wall, 2), "realtime_factor": round(robot / wall, 2),
             "observations": len(frames), "observations_per_robot_s": round(len(frames) / robot, 2),
-            "obs_hz_configured": bridge.core.obs_hz, "images": images, "target_realtime_factor": 5.0}
+            "obs_hz_configured": obs_hz, "images": images, "target_realtime_factor": 5.0}
 
 
 # --- drop monitor --------------------------------------------------------------------------------
 
 
 def drop_latency(trials: int = 8) -> dict:
-    """Slip -> drop event on the robot clock over ``trials`` knock-out episodes (RAM and CPU in turn),
-    and the monitor's wall-clock period (see the module doc)."""
+    """Knock-out -> drop event on the robot clock over ``trials`` knock-out episodes (RAM and CPU in
+    turn), and the monitor's wall-clock period (see the module doc)."""
     dt = bench_cell("fast").section("robot_bridge", BridgeConfig).core.dt
     config = bench_cell("fast", truth_hz=1.0 / dt)
     latencies, events = [], []
-    with _cell(config, {"truth": "sim_truth", "state": "robot_state", "drop": "event_drop"}) as (running, tap):
+    with _cell(config, {"truth": "sim_truth", "drop": "event_drop"}) as (running, tap):
         for trial in tqdm(range(trials), desc="drop latency", unit="episode", leave=False):
             task = ("ram", "cpu")[trial % 2]
             tap.clear()
@@ -159,14 +159,14 @@ def drop_latency(trials: int = 8) -> dict:
             if drop is None:
                 events.append({"task": task, "seed": trial, "drop": None})
                 continue
-            slip = _slip(tap, drop)
-            latency = None if slip is None else _r((drop.t - slip) * 1e3)
+            knock_out, held_accel = _knock_out(tap, drop)
+            latency = None if knock_out is None else _r((drop.t - knock_out) * 1e3)
             if latency is not None:
                 latencies.append(latency)
-            events.append({"task": task, "seed": trial, "reason": drop.reason, "slip_to_event_ms": latency})
-    return {"trials": trials, "slip_mm": SLIP_MM, "slip_window_ms": SLIP_WINDOW_S * 1e3,
-            "slip_to_event_ms": _stats(latencies), "events": events,
-            "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
+            events.append({"task": task, "seed": trial, "reason": drop.reason, "knock_out_to_event_ms": latency,
+                           "held_accel_max": held_accel})
+    return {"trials": trials, "knock_out_accel": KNOCK_OUT_ACCEL, "knock_out_to_event_ms": _stats(latencies),
+            "events": events, "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
 
 
 def _knocked_out(running: LocalCell, tap: _Tap, task: str, seed: int) -> DropEvent | None:
@@ -189,31 +189,28 @@ def _since_reset(messages: list) -> list:
     return messages[start:]
 
 
-def _slip(tap: _Tap, drop: DropEvent) -> float | None:
-    """Robot time of the slip nearest before (or, should the monitor be first, after) ``drop``."""
-    truths = _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")])
-    states = _since_reset([codec.decode(b, RobotState) for _, b in tap.of("state")])
-    truths = [m for m in truths if abs(m.t - drop.t) <= SLIP_SEARCH_S + SLIP_WINDOW_S]
-    if not truths or not states:
-        return None
-    state_t = np.array([s.t for s in states])
-    times, in_tcp, held = [], [], []
-    for m in truths:
-        k = int(np.searchsorted(state_t, m.t))
-        if k == 0 or k == len(states):
-            continue  # no state on both sides of this step
-        a, b = states[k - 1], states[k]
-        tcp = P.interpolate(np.asarray(a.tcp_pose), np.asarray(b.tcp_pose), (m.t - a.t) / (b.t - a.t))
-        times.append(m.t)
-        in_tcp.append(P.relative(tcp, np.asarray(m.component_pose))[:3])
-        held.append(m.flags.get("component_held", False))
-    slipping = [False] * len(times)  # moved SLIP_MM within a window that began with the part held
-    for i, t in enumerate(times):
-        j = int(np.searchsorted(times, t - SLIP_WINDOW_S + 1e-6, side="right")) - 1  # one window back
-        slipping[i] = j >= 0 and held[j] and float(np.linalg.norm(in_tcp[i] - in_tcp[j])) * 1e3 > SLIP_MM
-    onsets = [t for i, t in enumerate(times) if slipping[i] and not (i > 0 and slipping[i - 1])]
-    before = [t for t in onsets if t <= drop.t + 1e-9]
-    return before[-1] if before else (onsets[0] if onsets else None)
+def _knock_out(tap: _Tap, drop: DropEvent) -> tuple[float | None, float | None]:
+    """Robot time of the knock-out before ``drop`` (None if not found), and the held part's highest
+    acceleration (m/s^2) in the search window before it (all of the window if none was found)."""
+    truths = [m for m in _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")])
+              if drop.t - SEARCH_S <= m.t <= drop.t + 1e-9]
+    if len(truths) < 3:
+        return None, None
+    t = np.array([m.t for m in truths])
+    position = np.array([m.component_pose[:3] for m in truths])
+    held = np.array([m.flags.get("component_held", False) for m in truths])
+    # acceleration at each inner step, from its neighbours (one physics step apart: truth every step)
+    accel = np.linalg.norm(position[2:] - 2 * position[1:-1] + position[:-2], axis=1) / np.diff(t[:-1]) / np.diff(t[1:])
+    held = held[1:-1]
+    hard = np.flatnonzero(accel > KNOCK_OUT_ACCEL)
+    k = int(hard[-1]) if hard.size else len(accel)
+    for i in reversed(hard[:-1]):  # back through the last stretch of hard steps (the poke may ease briefly)
+        if t[k + 1] - t[i + 1] > QUIET_S:
+            break
+        k = int(i)
+    before = accel[:k][held[:k]]
+    found = hard.size > 0 and bool(held[k])
+    return (float(t[k + 1]) if found else None), (_r(before.max()) if before.size else None)
 
 
 def _monitor_period() -> dict:
