@@ -12,6 +12,7 @@ import zenoh
 
 from schemas.examples import servo_chunk
 from schemas.keys import SERVICES
+from schemas.messages import ServoChunk
 from selfvla.bus_client import cell_status, tool_session
 from selfvla.procman import CellProcesses
 from services.common.config import deploy_dir, load_config
@@ -67,7 +68,8 @@ def test_up_status_kill_restart_down(cell_procs):
         session.put(cell.keys.cmd_servo, bytes(range(256)) * 3)
         body = servo_chunk(2).model_dump()
         body["steps"][1][2] = float("nan")
-        session.put(cell.keys.cmd_servo, msgpack.packb(["robot.cmd.servo", 1, body], use_bin_type=True))
+        nan_chunk = msgpack.packb(["robot.cmd.servo", ServoChunk.VERSION, body], use_bin_type=True)
+        session.put(cell.keys.cmd_servo, nan_chunk)
         deadline = time.monotonic() + 20
         while (bridge := cell_status(session, cell)["services"]["robot_bridge"])["rejected"] < 2:
             assert time.monotonic() < deadline, bridge

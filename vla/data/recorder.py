@@ -166,27 +166,26 @@ def _phases(announcements: dict[int, ModeAnnouncement]) -> dict[int, str]:
 
 
 def _frames(messages: list[BusMessage], phase_of: dict[int, str]) -> list[tuple[Observation, int]]:
-    """(observation, epoch of its phase), by sequence number: the observations taken under the
-    episode's active epochs, and those a policy answered under one. An observation a policy answered
-    belongs to that policy's epoch: its first is often taken just before the bridge applied the
-    announcement that gave the policy control (under the mode before, or the idle one)."""
+    """(observation, epoch of its phase), by sequence number, from the first observation of the
+    episode's active epochs to the last. An observation a policy answered belongs to that policy's
+    epoch: its first is often taken just before the bridge applied the announcement that gave the
+    policy control (under the mode before, or the idle one), and so are the few after it until the
+    bridge applied it. Epochs only grow along the frames."""
     answered = {m.message.obs_seq: m.message.epoch for m in messages
                 if isinstance(m.message, (ServoChunk, StopTokenEvent)) and m.message.epoch in phase_of}
-    by_seq: dict[int, tuple[Observation, int]] = {}
+    observations: dict[int, Observation] = {}
     for m in messages:
-        obs = m.message
-        if not isinstance(obs, Observation):
-            continue
-        epoch = answered.get(obs.seq, obs.state.epoch if obs.state.epoch in phase_of else None)
-        if epoch is not None:
-            by_seq.setdefault(obs.seq, (obs, epoch))
-    # epochs only grow: an observation taken after one a newer epoch's policy acted on (the bridge had
-    # not applied that announcement yet) is of the newer epoch too
+        if isinstance(m.message, Observation):
+            observations.setdefault(m.message.seq, m.message)
+    own = {seq: answered.get(seq, obs.state.epoch if obs.state.epoch in phase_of else None)
+           for seq, obs in observations.items()}
+    inside = [seq for seq, epoch in own.items() if epoch is not None]
+    if not inside:
+        return []
     framed, newest = [], 0
-    for seq in sorted(by_seq):
-        obs, epoch = by_seq[seq]
-        newest = max(newest, epoch)
-        framed.append((obs, newest))
+    for seq in sorted(s for s in observations if min(inside) <= s <= max(inside)):
+        newest = max(newest, own[seq] or 0)
+        framed.append((observations[seq], newest))
     return framed
 
 
