@@ -5,6 +5,7 @@ import pytest
 
 from schemas.messages import ControlReply, ControlRequest, Mode
 from selfvla.bus_client import query
+from selfvla.ctl import start_episode
 from services.supervisor.service import SupervisorConfig
 
 from .conftest import start_all, wait_until
@@ -69,7 +70,8 @@ def test_estop_during_a_skill_stops_the_arm_and_refuses_motion_until_reset(sessi
     with start_all(session, cell, ALL) as services:
         bridge, supervisor = services[0], services[2]
         ctl = cell.keys.supervisor_ctl
-        assert query(session, ctl, ControlRequest(command="run", task="ram", seed=2), ControlReply, 10.0).ok
+        # services started a moment ago may not have declared their liveliness yet: asked again until then
+        assert start_episode(session, cell, "ram", "selfvla", 2, wait_ready_s=60.0).ok
         assert wait_until(lambda: supervisor.machine.mode is Mode.SKILL and bridge.core.moving, timeout=300)
         reply = query(session, ctl, ControlRequest(command="estop"), ControlReply, 5.0)
         assert reply.ok and reply.mode is Mode.ESTOP
