@@ -90,7 +90,6 @@ class BridgeService(Service):
         # Fast pacing: the robot clock before which the controlling policy is not asked again (after an
         # answer that moved nothing, or none at all), so the clock, and every limit timed on it, runs on.
         self._policy_rest_until = 0.0
-        self._chunk_end_t = 0.0  # robot time the last accepted servo chunk's steps run out
         self._wall0 = time.monotonic()
         self._sim0 = robot.time
         self._next_truth_t = 0.0
@@ -140,8 +139,6 @@ class BridgeService(Service):
                 source=command.source, reason=exc.reason[:300]))
             return
         self.accepted += 1
-        if isinstance(command, ServoChunk):
-            self._chunk_end_t = self.core.robot.time + len(command.steps) * command.dt
         if answers:
             self._awaiting_obs = None
 
@@ -170,7 +167,7 @@ class BridgeService(Service):
         if self.core.moving:
             return ControlReply(ok=False, message="the arm is moving: stop it before a reset")
         self.sim.rendered(wait=True)  # frames still rendering show the old episode: never published
-        self._awaiting_obs, self._policy_rest_until, self._chunk_end_t = None, 0.0, 0.0
+        self._awaiting_obs, self._policy_rest_until = None, 0.0
         reset_sim(self.sim, request.task, request.split, request.seed)
         self.core.reset_robot()
         self._realign_clock()
@@ -202,13 +199,11 @@ class BridgeService(Service):
             self._publish_rendered(wait=self._awaiting_obs is not None)
 
     def _policy_tick_due(self) -> bool:
-        """Fast pacing: a policy holds authority and the executed part of its last chunk has run out
-        (or the arm rests), as the policy runtime judges it in realtime pacing: the policy is asked at
-        an observation of the 30 Hz stream, the same observations a realtime cell shows it."""
+        """Fast pacing: a policy holds authority and its last chunk has run out (the arm rests): the
+        policy is asked at the next observation of the 30 Hz stream, so a recording's frames stay on it."""
         c = self.core
         return (self.config.pacing == "fast" and c.authority.controller in POLICY_ROLES
-                and c.robot.time >= self._policy_rest_until
-                and (not c.moving or c.robot.time + 1e-6 >= self._chunk_end_t))
+                and c.robot.time >= self._policy_rest_until and not c.moving)
 
     def _waiting_for_policy(self, now: float) -> bool:
         if self._awaiting_obs is None:
