@@ -26,6 +26,10 @@ class Keys:
         if not _CHUNK.match(self.cell):
             raise ValueError(f"cell id {self.cell!r} must be one key chunk of [A-Za-z0-9_-]")
 
+    @property
+    def root(self) -> str:  # the prefix of every key of the cell, ``selfvla/<cell>/``
+        return self._k("")
+
     def _k(self, *parts: str) -> str:
         return "/".join((ROOT, self.cell, *parts))
 
@@ -191,8 +195,9 @@ KEY_TABLE: tuple[KeySpec, ...] = (
 )
 
 # Key builders of :class:`Keys` that name no key on the wire: ``cmd_all`` labels the bridge's counter
-# of setpoints lost to the joint limits; ``policy_stop`` builds planner_stop and corrector_stop.
-NOT_ON_THE_WIRE = frozenset({"cmd_all", "policy_stop", "service_of_alive_key"})
+# of setpoints lost to the joint limits; ``policy_stop`` builds planner_stop and corrector_stop; ``root``
+# is the prefix of them all.
+NOT_ON_THE_WIRE = frozenset({"cmd_all", "policy_stop", "service_of_alive_key", "root"})
 _PATTERNS = {"alive": "alive/<service>", "service_status": "admin/<service>/status"}
 
 

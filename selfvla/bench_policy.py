@@ -8,21 +8,16 @@ from __future__ import annotations
 
 import contextlib
 
-import numpy as np
-
 from schemas.messages import EpisodeOptions
 from selfvla.bus_client import cell_status
 from selfvla.evaluate import run_on_cells, run_trials, trial_seeds
 from selfvla.local_cell import local_cell
 from services.common.config import load_config
+from vla.policy_service import percentiles
 
 
-def _percentiles(x) -> dict:
-    x = np.asarray(x, dtype=float)
-    if len(x) == 0:
-        return {}
-    return {"p50": round(float(np.percentile(x, 50)), 3), "p90": round(float(np.percentile(x, 90)), 3),
-            "max": round(float(x.max()), 3)}
+def _stats(values) -> dict:
+    return percentiles(values) or {}
 
 
 def probe_cell(checkpoint: str, stop_probability: float = 0.5, execute_steps: int | None = None):
@@ -61,9 +56,9 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: st
     bridge = [s["services"]["robot_bridge"] for s in statuses]
     return {"checkpoint": checkpoint, "task": task, "split": split, "stop_probability": stop_probability,
             "trials": trials, "stopped": len(stops), "in_region": sum(bool(r["approaching"]) for r in rows),
-            "error_mm": _percentiles([r["stop_error"]["distance_mm"] for r in stops]),
-            "horizontal_mm": _percentiles([r["stop_error"]["horizontal_mm"] for r in stops]),
-            "error_deg": _percentiles([r["stop_error"]["angle_deg"] for r in stops]),
+            "error_mm": _stats([r["stop_error"]["distance_mm"] for r in stops]),
+            "horizontal_mm": _stats([r["stop_error"]["horizontal_mm"] for r in stops]),
+            "error_deg": _stats([r["stop_error"]["angle_deg"] for r in stops]),
             "inference_ms": [p.get("inference_ms") for p in planner],
             "clamped_steps": sum(p.get("clamped_steps", 0) for p in planner),
             "refused_commands": sum(b.get("rejected") or 0 for b in bridge), "wall_s": round(wall, 1),

@@ -171,10 +171,11 @@ class PolicyService(Service):
                 "checkpoint": self.config.checkpoint, "e2e_checkpoint": self.config.e2e_checkpoint,
                 "chunks_sent": self.chunks_sent, "clamped_steps": self.runner.clamped_steps,
                 "stopped": self.runner.stopped,
-                "mode": self.mode.mode.value if self.mode else None, "inference_ms": _percentiles(self._infer_ms)}
+                "mode": self.mode.mode.value if self.mode else None, "inference_ms": percentiles(self._infer_ms)}
 
 
-def _percentiles(values) -> dict[str, float] | None:
+def percentiles(values) -> dict[str, float] | None:
+    """Count, p50, p90 and max of ``values`` (rounded to 3 decimals); None when there are none."""
     if not values:
         return None
     x = np.asarray(values, dtype=float)

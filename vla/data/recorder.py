@@ -64,7 +64,7 @@ class BusRecorder:
 
     def __init__(self, session: zenoh.Session, keys: Keys):
         self.keys = keys
-        self._root = keys.supervisor_mode.rsplit("supervisor/mode", 1)[0]
+        self._root = keys.root
         self._lock = threading.Lock()
         self._messages: list[BusMessage] = []
         self.undecodable = 0
@@ -244,9 +244,7 @@ def _rate(t: np.ndarray) -> float:
 
 
 def _belongs(message: Message, episode_id: str, announcements: dict[int, ModeAnnouncement]) -> bool:
-    if isinstance(message, ModeAnnouncement):
-        return message.episode_id == episode_id
-    if isinstance(message, (SkillStatus, EpisodeReport)):
+    if isinstance(message, (ModeAnnouncement, SkillStatus, EpisodeReport)):
         return message.episode_id == episode_id
     epoch = getattr(message, "epoch", None)
     return epoch is None or epoch in announcements
