@@ -93,7 +93,14 @@ class TruthLog:
         if self.region_reached and (flags.get("component_grasped") or flags.get("lever_moved")):
             self.began_after_region = True
         if tcp_pose is not None and pregrasp_pose is not None and tolerance_m is not None:
-            self.region_reached |= self.in_region(tcp_pose, pregrasp_pose, tolerance_m, tolerance_rad)
+            self.observe_tcp(tcp_pose, pregrasp_pose, tolerance_m, tolerance_rad)
+
+    def observe_tcp(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float,
+                    tolerance_rad: float | None = None) -> None:
+        """One measured TCP pose (6,) against the latest pre-grasp pose. Fed from the robot's 100 Hz state
+        as well as from the truth samples: a policy that does not pause (the end-to-end one) passes the
+        region's 10 mm of height in about 0.15 s, which 10 Hz truth samples can miss."""
+        self.region_reached |= self.in_region(tcp_pose, pregrasp_pose, tolerance_m, tolerance_rad)
 
     @property
     def placed_at_rest(self) -> bool:

@@ -52,6 +52,9 @@ from services.supervisor.state_machine import (
     Transition,
 )
 
+# A truth sample judges the robot's TCP only as long as it shows the same moment (the part may move).
+TRUTH_MAX_AGE_S = 0.25
+
 
 class SupervisorConfig(Frozen):
     # Period of the mode re-announcement, so late joiners learn the authority (s).
@@ -247,10 +250,15 @@ class SupervisorService(Service):
         self.state = state
         if state.fault:
             self._perform(self.machine.robot_fault(self.now, state.fault))
+        truth = self.truth
+        # the pre-grasp pose moves with the component: judge against a truth sample of this moment
+        if truth is not None and self.machine.mode in ACTIVE and abs(state.t - truth.t) <= TRUTH_MAX_AGE_S:
+            self.truth_log.observe_tcp(state.tcp_pose, truth.pregrasp_pose, truth.pregrasp_tolerance_m,
+                                       truth.pregrasp_tolerance_rad)
 
     def _on_truth(self, _key: str, truth: GroundTruth) -> None:
         self.truth = truth
-        if self.machine.mode in (Mode.PLANNER, Mode.SKILL, Mode.CORRECTOR, Mode.E2E):
+        if self.machine.mode in ACTIVE:
             tcp = self.state.tcp_pose if self.state is not None else None
             self.truth_log.observe(truth.flags, tcp, truth.pregrasp_pose, truth.pregrasp_tolerance_m,
                                    truth.pregrasp_tolerance_rad, t=truth.t, component_pose=truth.component_pose)

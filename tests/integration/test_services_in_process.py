@@ -2,7 +2,7 @@ import msgpack
 import numpy as np
 
 from schemas import codec
-from schemas.examples import servo_chunk
+from schemas.examples import robot_state, servo_chunk
 from schemas.keys import SERVICES
 from schemas.messages import ControlReply, ControlRequest, Mode, ServiceStatus, ServoChunk, StatusQuery
 from selfvla.bus_client import alive_services, query
@@ -70,3 +70,27 @@ def test_status_query_with_garbage_is_rejected_not_fatal(session, cell, run_serv
     assert replies and replies[0].err is not None
     assert wait_until(lambda: skills.counters.rejected == 1)
     assert _status(session, cell, "skills").rejected == 1
+
+
+def test_the_supervisor_judges_the_region_on_the_robot_state_stream(session, cell):
+    from schemas.messages import GroundTruth
+
+    supervisor = SupervisorService(session, cell)  # its handlers, fed by hand: no loop, no bus
+    try:
+        for name in SERVICES:
+            supervisor.machine.service_alive(name)
+        assert supervisor.machine.run(0.0, "ram", mode="e2e").ok
+        pregrasp = [0.5, 0.1, 0.2, np.pi, 0.0, 0.0]
+        truth = GroundTruth(t=1.0, seq=1, task="ram", flags={}, component_pose=[0.5, 0.1, 0.1, 0, 0, 0],
+                            pregrasp_pose=pregrasp, pregrasp_tolerance_m=0.004, grasp_pose=pregrasp)
+        supervisor._on_truth("truth", truth)
+        state = robot_state(100)  # t = 1.0
+        supervisor._on_state("state", state.model_copy(update={"tcp_pose": [0.5, 0.1, 0.23, np.pi, 0, 0]}))
+        assert not supervisor.truth_log.region_reached
+        stale = robot_state(200).model_copy(update={"tcp_pose": pregrasp})  # 1 s after the truth sample
+        supervisor._on_state("state", stale)
+        assert not supervisor.truth_log.region_reached  # the part may have moved since
+        supervisor._on_state("state", robot_state(110).model_copy(update={"tcp_pose": pregrasp}))
+        assert supervisor.truth_log.region_reached
+    finally:
+        supervisor.close()

@@ -120,6 +120,22 @@ def test_an_e2e_pass_through_the_region_without_beginning_the_work_is_no_approac
     assert not build_report(sm.episode, truth, "torch", "").approaching
 
 
+def test_an_e2e_pass_seen_only_between_truth_samples_is_judged_on_the_tcp_stream():
+    truth = TruthLog()
+    above, below = [0.5, 0.1, 0.21, np.pi, 0, 0], [0.5, 0.1, 0.19, np.pi, 0, 0]  # 10 mm either side
+    truth.observe(flags(), above, PREGRASP, TOL, t=1.0)
+    truth.observe(flags(), below, PREGRASP, TOL, t=1.1)  # the 10 Hz samples straddle the region
+    assert not truth.region_reached
+    for z in np.linspace(0.21, 0.19, 11):  # the 100 Hz state between them passes through it
+        truth.observe_tcp([0.5, 0.1, z, np.pi, 0, 0], PREGRASP, TOL)
+    assert truth.region_reached
+    truth.observe(flags(component_grasped=True), t=1.5)
+    sm = machine()
+    sm.run(0.0, "ram", mode="e2e")
+    sm.tick(400.0)
+    assert build_report(sm.episode, truth, "torch", "").approaching
+
+
 def test_a_selfvla_planner_passing_through_the_region_without_stopping_is_no_approach():
     sm = machine()
     sm.run(0.0, "cpu")
