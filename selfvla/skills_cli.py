@@ -23,22 +23,15 @@ from services.skills.recording import SkillInfo, save_skill, skill_from_recordin
 
 LIBRARY = Path(__file__).resolve().parents[1] / "services" / "skills" / "library"
 
-# The drop monitor watches the transport, up to the pose above the tray (absolute waypoint 0): a part
-# lost in the descent below it lands in the tray, and a regrasped part held lower in the fingers than
-# the first grasp touches the tray floor before the release, which the gripper reports like a slip.
-TRANSPORT_ONLY = 1
-
 SKILLS = {
     "cpu": SkillInfo(
         name="cpu_extraction", task="cpu",
         description="extract the CPU processor from its LGA socket: unlock and lift the retention lever, "
-                    "open the load bracket, pick the CPU out and place it in the CPU tray",
-        drop_monitor_until=TRANSPORT_ONLY),
+                    "open the load bracket, pick the CPU out and place it in the CPU tray"),
     "ram": SkillInfo(
         name="ram_removal", task="ram",
         description="remove the RAM memory module (DIMM) from its slot: grasp it, pull it out vertically "
-                    "along the slot and place it in the RAM tray",
-        drop_monitor_until=TRANSPORT_ONLY),
+                    "along the slot and place it in the RAM tray"),
 }
 
 

@@ -1,9 +1,9 @@
-"""Drop monitor: while armed during placement, detect that the held object has left the gripper.
+"""Drop monitor: while armed over the carry, detect that the held object has left the gripper.
 
-Pure logic, ticked by the bridge at a fixed period (50 Hz) with the gripper width (m) and the
-object-detected flag. Between ticks the bridge feeds it every width it reads (:meth:`observe`, each
-control period), so a tick judges the whole interval, not one point sample of a width that swings
-while a part slips out. It reports one :class:`DropEvent` per arming and keeps tick-jitter statistics.
+Pure logic, ticked by the bridge at a fixed period (50 Hz) with what a 2F-85 reports: the width from its
+position echo (m) and its object-detected flag. Between ticks the bridge feeds it every width it reads
+(:meth:`observe`, each control period), so a tick judges the whole interval, not one point sample of a
+width that swings while a part slips out. It reports one :class:`DropEvent` per arming and keeps tick-jitter statistics.
 """
 
 from __future__ import annotations
@@ -24,24 +24,19 @@ class DropMonitorConfig:
     period: float = 0.02  # s, the configured update period (50 Hz)
     width_threshold: float = 0.003  # m, drop when the width falls this far below the held width
     empty_width: float = 0.001  # m, a width at or below this means the fingers closed on nothing
-    debounce: int = 1  # consecutive width/empty samples before reporting (1: latency within one period)
-    use_object_flag: bool = True  # also report a drop when the object-detected flag is lost
-    # The flag alone is noisier (a held but off-centre part lets the fingers twitch when the arm
-    # accelerates): it must be lost this many samples in a row. A real slip closes the width at once.
-    object_flag_debounce: int = 3
-    # ...unless the fingers also moved on the part: the flag lost while the width left the held width by
-    # more than this (m) at any time since the last tick is a slip, reported at once. A part slipping out
-    # wedges the pads 0.2-0.5 mm apart within 4-10 ms (measured on the RAM module and the CPU); a held
-    # part keeps its width within 0.001 mm through the skill's accelerations.
-    flag_width_change: float = 0.0002
+    debounce: int = 1  # consecutive bad ticks before reporting (1: latency within one period)
+    # Also report a drop when the object-detected flag (the 2F-85's gOBJ 2) is lost. The flag is latched
+    # by the gripper while the fingers stay where they stopped on the part, so one tick without it is a
+    # slip: the fingers moved on.
+    use_object_flag: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("period", "width_threshold", "empty_width", "flag_width_change"):
+        for name in ("period", "width_threshold", "empty_width"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise DropMonitorError(f"{name} must be finite and positive, got {value!r}")
-        if self.debounce < 1 or self.object_flag_debounce < 1:
-            raise DropMonitorError("debounce counts must be at least 1")
+        if self.debounce < 1:
+            raise DropMonitorError("debounce must be at least 1")
 
 
 class DropReason(str, Enum):
@@ -75,8 +70,7 @@ class DropMonitor:
         self._fired = False
         self._strikes = 0
         self._last_width: float | None = None
-        self._low: float | None = None  # narrowest and widest width observed since the last tick
-        self._high: float | None = None
+        self._low: float | None = None  # narrowest width observed since the last tick
         self._last_t: float | None = None
         self._n, self._sum, self._sum_sq_err, self._max_err = 0, 0.0, 0.0, 0.0
 
@@ -90,7 +84,7 @@ class DropMonitor:
         if width is None or not math.isfinite(width) or width < 0.0:
             raise DropMonitorError(f"cannot arm without a valid held width, got {width!r}")
         self._held, self._fired, self._strikes = float(width), False, 0
-        self._low = self._high = None
+        self._low = None
 
     def disarm(self) -> None:
         self._held, self._strikes = None, 0
@@ -99,21 +93,19 @@ class DropMonitor:
         """A width read between ticks (m): the next tick judges the extremes too."""
         if math.isfinite(width):
             self._low = width if self._low is None else min(self._low, width)
-            self._high = width if self._high is None else max(self._high, width)
 
     def update(self, t: float, width: float, object_detected: bool) -> DropEvent | None:
         """One tick at bridge time t (s) with the measured width (m) and the object flag."""
         self._record_period(t)
         self.observe(width)
         low = width if self._low is None else self._low
-        high = width if self._high is None else self._high
-        self._low = self._high = None
+        self._low = None
         self._last_width = width
         if self._held is None or self._fired:
             return None
         reason = self._reason(width, low, object_detected)
         self._strikes = self._strikes + 1 if reason is not None else 0
-        if not self._confirmed(reason, low, high):
+        if reason is None or self._strikes < self.config.debounce:
             return None
         self._fired = True
         return DropEvent(t, self._held, width, reason)
@@ -131,15 +123,6 @@ class DropMonitor:
         if self.config.use_object_flag and not object_detected:
             return DropReason.OBJECT_LOST
         return None
-
-    def _confirmed(self, reason: DropReason | None, low: float, high: float) -> bool:
-        """Enough consecutive bad ticks: one, or for the flag alone object_flag_debounce."""
-        if reason is None:
-            return False
-        if reason is not DropReason.OBJECT_LOST:
-            return self._strikes >= self.config.debounce
-        moved = max(high - self._held, self._held - low) > self.config.flag_width_change
-        return moved or self._strikes >= self.config.object_flag_debounce
 
     def _record_period(self, t: float) -> None:
         if self._last_t is not None:

@@ -1,6 +1,7 @@
 """The skill engine's state machine, the paper's skill controller kappa_k with its failure detector:
-send the path one segment at a time, check the grasp after the pick-up, watch for drops during
-placement. Pure logic: it consumes bridge messages and returns :data:`Action` values for the edge.
+send the path one segment at a time, check the grasp after the pick-up, watch for drops over the whole
+carry (the lift, the transport and the descent into the tray, up to the release). Pure logic: it
+consumes bridge messages and returns :data:`Action` values for the edge.
 
 Grasp check (after the pick segment, and again after the lift): the Robotiq 2F-85 commanded gap is
 ``stroke * (1 - command)`` (command 0 open .. 1 closed, gap in metres). Closed on the component, the
@@ -164,7 +165,7 @@ class SkillExecution:
     def _begin_segment(self, index: int) -> list[Action]:
         self._segment, self._reached = index, -1
         segment = self.current
-        actions: list[Action] = self._update_monitor() if segment.phase == "place" else []
+        actions: list[Action] = self._update_monitor() if segment.phase in ("lift", "place") else []
         actions.append(SendPath(self.path_id, segment.waypoints))
         return actions + [self._status("running")]
 
@@ -172,7 +173,7 @@ class SkillExecution:
         if reached <= self._reached:
             return []
         self._reached = min(reached, len(self.current.waypoints) - 1)
-        actions = self._update_monitor() if self.current.phase == "place" else []
+        actions = self._update_monitor() if self.current.phase in ("lift", "place") else []
         return actions + [self._status("running")]
 
     def _segment_done(self, t: float) -> list[Action]:
@@ -188,14 +189,14 @@ class SkillExecution:
         return actions + [self._status("done")]
 
     def _update_monitor(self) -> list[Action]:
-        """Arm for the motion toward absolute waypoints [from, until): armed once waypoint from-1 is
-        reached (at the start when from = 0), disarmed once waypoint until-1 is reached."""
+        """Armed for the carry: when the segment after the grasp check begins (the lift, or the placement
+        of a resumed run); disarmed once the absolute waypoint before the release is reached."""
         if self._monitor_done:
             return []
-        if self._reached >= self.skill.release_index - 1:
+        if self.current.phase == "place" and self._reached >= self.skill.release_index - 1:
             self._monitor_done = True
             return self._disarm()
-        if not self._armed and self._reached >= self.skill.drop_monitor_from - 1:
+        if not self._armed:
             self._armed = True
             return [SetDropMonitor(True)]
         return []

@@ -60,9 +60,9 @@ class Skill(BaseModel):
     pickup_index: int = Field(ge=0)  # relative waypoint whose close action is the grasp; check follows
     # Grasp failed when the measured gap exceeds the commanded gap by less than this (m).
     grasp_threshold_m: float = Field(gt=0.0, le=0.085, allow_inf_nan=False)
-    # The drop monitor is armed for the motion toward absolute waypoints [from, until).
-    drop_monitor_from: int = Field(default=0, ge=0)
-    # Absolute waypoint of the release; None: the first opening gripper action in ``absolute``.
+    # The drop monitor is armed over the whole carry: from the grasp check after the pick-up (the lift
+    # of a full run, the placement of a resumed one) up to the absolute waypoint of the release; None:
+    # the first opening gripper action in ``absolute``.
     drop_monitor_until: int | None = Field(default=None, ge=1)
     # Where the waypoints came from: a freedrive recording on a real arm (which, when) or a conversion.
     source: str = Field(default="", max_length=500)
@@ -80,7 +80,7 @@ class Skill(BaseModel):
 
     @property
     def release_index(self) -> int:
-        """Absolute waypoint index up to which the drop monitor stays armed (exclusive)."""
+        """Absolute waypoint index of the release: the monitor is disarmed once the one before it is reached."""
         if self.drop_monitor_until is not None:
             return self.drop_monitor_until
         opening = [i for i, w in enumerate(self.absolute) if w.opens]
@@ -108,8 +108,6 @@ def _check_drop_span(skill: Skill) -> None:
     until = skill.release_index
     if until > len(skill.absolute):
         raise ValueError(f"drop_monitor_until {until} beyond the {len(skill.absolute)} absolute waypoints")
-    if skill.drop_monitor_from >= until:
-        raise ValueError(f"drop monitor span [{skill.drop_monitor_from}, {until}) is empty")
 
 
 def parse_skill(text: str, origin: str = "<text>") -> Skill:

@@ -41,7 +41,6 @@ class SkillInfo:
     description: str
     task: Task
     grasp_threshold_m: float = 0.002  # see Skill.grasp_threshold_m
-    drop_monitor_from: int = 0  # absolute waypoint index, see Skill.drop_monitor_from
     drop_monitor_until: int | None = None  # see Skill.drop_monitor_until
     source: str = ""  # see Skill.source
 
@@ -64,8 +63,8 @@ def skill_from_recording(points: Sequence[dict[str, Any]], start_pose: np.ndarra
     return build_skill({
         "name": info.name, "description": info.description, "task": info.task,
         "relative": relative, "absolute": absolute, "pickup_index": keep.index(pickup),
-        "grasp_threshold_m": info.grasp_threshold_m, "drop_monitor_from": info.drop_monitor_from,
-        "drop_monitor_until": info.drop_monitor_until, "source": info.source,
+        "grasp_threshold_m": info.grasp_threshold_m, "drop_monitor_until": info.drop_monitor_until,
+        "source": info.source,
     }, origin=f"recording of {info.name!r}")
 
 

@@ -25,8 +25,8 @@ def test_empty_width_and_object_flag():
     m.arm(0.0035)
     assert feed(m, [0.0005])[0].reason is DropReason.EMPTY
     m.arm(0.040)
-    events = feed(m, [0.040] * 4, [True, False, False, False])  # the flag alone: 3 samples in a row
-    assert events[1] is None and events[2] is None and events[3].reason is DropReason.OBJECT_LOST
+    events = feed(m, [0.040] * 3, [True, True, False])  # the latched flag lost, the width steady
+    assert events[:2] == [None, None] and events[2].reason is DropReason.OBJECT_LOST
 
 
 def test_arm_captures_last_width_and_rearm_fires_again():
@@ -67,27 +67,17 @@ def test_invalid_config_and_arming():
         DropMonitor().arm()  # no width measured yet
 
 
-def test_object_flag_alone_needs_consecutive_samples_but_width_fires_at_once():
-    monitor = DropMonitor(DropMonitorConfig(object_flag_debounce=3))
+def test_the_latched_object_flag_lost_fires_at_the_next_tick():
+    monitor = DropMonitor(DropMonitorConfig())
     monitor.arm(0.04)
-    assert monitor.update(0.00, 0.04, False) is None  # one twitch of the flag
-    assert monitor.update(0.02, 0.04, True) is None
-    assert monitor.update(0.04, 0.04, False) is None
-    assert monitor.update(0.06, 0.04, False) is None
-    event = monitor.update(0.08, 0.04, False)
+    assert monitor.update(0.00, 0.04, True) is None
+    event = monitor.update(0.02, 0.04, False)  # gOBJ left 2: the fingers moved on
     assert event is not None and event.reason is DropReason.OBJECT_LOST
-    width_monitor = DropMonitor(DropMonitorConfig(object_flag_debounce=3))
-    width_monitor.arm(0.04)
-    assert width_monitor.update(0.0, 0.02, False).reason is DropReason.WIDTH
-
-
-def test_flag_lost_while_the_fingers_move_on_the_part_fires_at_once():
-    monitor = DropMonitor(DropMonitorConfig(object_flag_debounce=3, flag_width_change=0.0002))
-    monitor.arm(0.004)
-    assert monitor.update(0.00, 0.0041, False) is None  # a twitch: the flag alone, width steady
-    monitor.observe(0.0045)  # between ticks the pads were wedged 0.5 mm apart
-    event = monitor.update(0.02, 0.0040, False)
-    assert event is not None and event.reason is DropReason.OBJECT_LOST
+    assert monitor.update(0.04, 0.04, False) is None  # once per arming
+    flagless = DropMonitor(DropMonitorConfig(use_object_flag=False))
+    flagless.arm(0.04)
+    assert flagless.update(0.0, 0.04, False) is None
+    assert flagless.update(0.02, 0.02, False).reason is DropReason.WIDTH
 
 
 def test_a_width_excursion_between_ticks_is_judged_at_the_next_tick():

@@ -54,9 +54,10 @@ def test_full_run_sends_pick_lift_place_and_reports_done():
     after_pick = run.on_state(robot(1.3, 0.0032))
     assert statuses(after_pick) == [("grasp_ok", 1), ("running", 1)]
     assert sent(after_pick)[0].path_id == "ram_removal.full.lift"
+    assert after_pick[1] == SetDropMonitor(True)  # the carry begins with the lift
     finish_segment(run, t=2.0)
     place = run.on_state(robot(2.3, 0.0032))
-    assert place[0] == SetDropMonitor(True) and sent(place)[0].path_id == "ram_removal.full.place"
+    assert SetDropMonitor(True) not in place and sent(place)[0].path_id == "ram_removal.full.place"
     end = finish_segment(run, t=3.0)
     assert statuses(end) == [("done", 7)] and run.state == "done"
 
@@ -105,15 +106,16 @@ def test_the_monitor_is_disarmed_before_the_release():
     assert statuses(finish_segment(run)) == [("done", 7)]
 
 
-def test_the_monitor_can_arm_later_in_the_placement():
-    run = SkillExecution(make_skill(drop_monitor_from=1), "full", TCP)
-    place = through_pick_and_lift(run)
-    assert SetDropMonitor(True) not in place
-    assert run.on_drop(drop()) == []
-    assert run.on_progress(progress(run.path_id, index=0))[0] == SetDropMonitor(True)
+def test_a_drop_in_the_lift_is_a_drop():
+    run = SkillExecution(make_skill(), "full", TCP)
+    run.start()
+    finish_segment(run)
+    run.on_state(robot(1.3, 0.0032))  # the grasp check passed: lifting
+    actions = run.on_drop(drop())
+    assert actions[0] == StopArm("dropped") and run.reason == "dropped"
 
 
-def test_drops_outside_placement_are_ignored():
+def test_drops_before_the_grasp_check_are_ignored():
     run = SkillExecution(make_skill(), "full", TCP)
     run.start()
     assert run.on_drop(drop()) == []

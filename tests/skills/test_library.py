@@ -30,7 +30,7 @@ def test_json_round_trip():
     ({"absolute": []}, "at least 1"),
     ({"task": "gpu"}, "task"),
     ({"grasp_threshold_m": 0.0}, "greater than 0"),
-    ({"drop_monitor_from": 2}, "is empty"),
+    ({"drop_monitor_from": 0}, "Extra inputs"),
     ({"drop_monitor_until": 9}, "beyond"),
 ])
 def test_invalid_skills_raise_typed_errors(overrides, fragment):

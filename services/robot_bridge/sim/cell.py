@@ -15,11 +15,13 @@ import numpy as np
 
 from geometry import pose as P
 from schemas.messages import Task as TaskName  # the task literal; `Task` below is the sim task class
+from services.robot_bridge.ur.robotiq import GripperCalibration
 
 from . import frames
 from .arm import ArmController
 from .config import SimConfig
 from .errors import SceneError, SimError
+from .gripper_echo import EchoConfig, GripperEcho
 from .placements import Placement
 from .render import COLLISION_GROUP, CameraRenderer, RenderThread
 from .render_proxy import add_render_proxies
@@ -47,7 +49,6 @@ _SEED_Q = np.array([-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
 HOME_TCP = frames.tool_down(frames.fixture_pose(0.10, -0.45, 0.0, 0.0), [0.0, 0.0, 0.30])
 HOME_JOINT_SPEED = 0.8  # rad/s, largest joint speed of home()
 SETTLE_TIME = 0.3  # s of physics after reset so contacts settle before anything moves
-_STALL_SPEED = 0.05  # rad/s of the gripper driver joint: slower counts as stalled
 _FINGER_HALF_WIDTH = 0.011  # m, half width of the 2F-85's pads along the tool x axis
 # The regrasp's clearance check (SimCell._fingers_clear): a gripper geom this deep in an obstacle counts.
 _FINGER_CLEARANCE = 0.0005
@@ -123,6 +124,11 @@ class SimCell:
             np.arange(m.jnt_qposadr[j], ends[j]) for j in range(m.njnt)
             if m.body_rootid[m.jnt_bodyid[j]] == self._robot_root and m.jnt_qposadr[j] not in self._arm_qpos])
         self._gripper_table: list[tuple[float, np.ndarray]] | None = None  # see _gripper_configs
+        free_gaps = [gap for gap, _ in self._gripper_configs()]
+        self._free_gaps = (np.linspace(0.0, 1.0, len(free_gaps)), np.asarray(free_gaps))
+        # the echo's counts span the pad gap from fully open to the pads touching
+        self.gripper_echo = GripperEcho(GripperCalibration(open_width_m=free_gaps[0], closed_width_m=0.0),
+                                        EchoConfig(empty_gap_m=self.config.gripper_empty_width))
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -140,6 +146,7 @@ class SimCell:
         self._fail_next_grasp = False
         self._fail_every_grasp = False
         self._failure_pending = False
+        self.gripper_echo = GripperEcho(self.gripper_echo.calibration, self.gripper_echo.config)
         self.set_gripper(0.0)
         mujoco.mj_forward(self.model, self.data)
         self.step(int(round(SETTLE_TIME / self.config.timestep)))
@@ -163,6 +170,7 @@ class SimCell:
             self._arm.apply(self.data)
             self._apply_pushes()
             mujoco.mj_step(self.model, self.data)
+            self._update_gripper_echo()
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warning counters that fired (name -> count); empty in a healthy run."""
@@ -220,19 +228,27 @@ class SimCell:
             self._failure_from_seat = not self._task.out_of_seat(self.data)
         self._gripper_cmd = command
         self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
+        self.gripper_echo.request(command)
 
     def gripper_command(self) -> float:
         return self._gripper_cmd
 
     def gripper_width(self) -> float:
-        """True gap between the pads, m (geomdist sensor)."""
-        return float(max(self.data.sensordata[self._gap_adr], 0.0))
+        """The pad gap (m) as the 2F-85 reports it: its position echo in counts, through the calibration."""
+        return self.gripper_echo.width_m
 
     def object_detected(self) -> bool:
-        """Commanded closed but stalled with the pads apart: something is between them."""
-        closing = self._gripper_cmd >= self.config.gripper_closed_command
-        stalled = abs(self.data.qvel[self._gripper_driver_dof]) < _STALL_SPEED
-        return bool(closing and stalled and self.gripper_width() > self.config.gripper_empty_width)
+        """gOBJ 2: the fingers stopped on something while closing (latched, see ``gripper_echo``)."""
+        return self.gripper_echo.object_detected
+
+    def pad_gap(self) -> float:
+        """True gap between the pads, m (geomdist sensor): privileged, for ground truth and tests."""
+        return float(max(self.data.sensordata[self._gap_adr], 0.0))
+
+    def _update_gripper_echo(self) -> None:
+        d = self.data
+        free_gap = float(np.interp(self._gripper_cmd, *self._free_gaps))
+        self.gripper_echo.update(self.pad_gap(), float(d.qvel[self._gripper_driver_dof]), free_gap)
 
     # --- ground truth ----------------------------------------------------------------------------
 

@@ -1,0 +1,77 @@
+"""What the simulated 2F-85 reports of its fingers, as the real one does (``ur/robotiq.py``): the position
+echo gPO in counts (0 open .. 255 closed, quantised: 0.33 mm of pad gap per count) and gOBJ with the
+manual's semantics. The drop monitor and the grasp check see only these, never the exact geometric gap.
+
+gOBJ: a new position request sets it to 0 (moving). The fingers at the requested position give 3. The
+fingers stopped short of it give 2 (closing: an object is held) or 1 (opening), and that value is latched
+while the fingers stay where they stopped: a part pressed on the tray floor or shaken in the transport
+leaves it at 2. Once the fingers move on by more than ``latch_band_counts`` (a part slipping out) it goes
+back to 0, and then to 3 at the requested position, or to 2 again on a narrower hold. Closed on nothing,
+the pads meet at the end of the stroke: 3, as the firmware reports its mechanical end.
+
+Pure logic: the simulated cell feeds :meth:`GripperEcho.update` once per physics step with the pad gap,
+the driver joint's speed and the pad gap the fingers reach in free air at the current command.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from services.robot_bridge.ur.robotiq import GripperCalibration, ObjectStatus
+
+
+@dataclass(frozen=True)
+class EchoConfig:
+    stall_speed: float = 0.05  # rad/s of the finger driver: slower counts as stopped
+    stall_samples: int = 3  # consecutive stopped samples before the fingers count as stopped
+    latch_band_counts: int = 2  # the fingers "moved on" once the echo leaves the stop by more than this
+    at_position_counts: int = 2  # within this of the free-air position: at the requested position
+    empty_gap_m: float = 0.0015  # pads closer than this: met at the end of the stroke, nothing between
+
+
+class GripperEcho:
+    """gPO and gOBJ of one simulated 2F-85. ``calibration`` maps the pad gap to counts (the sim's
+    fully open and fully closed gaps at 0 and 255)."""
+
+    def __init__(self, calibration: GripperCalibration, config: EchoConfig = EchoConfig()):
+        self.calibration, self.config = calibration, config
+        self.position_counts = calibration.open_counts
+        self.object_status = ObjectStatus.AT_POSITION
+        self._request: int | None = None
+        self._closing = False
+        self._stopped_at: int | None = None  # the echo where the fingers stopped (gOBJ 1 or 2)
+        self._still = 0
+
+    def request(self, command: float) -> None:
+        """A position request (0 open .. 1 closed). The same request again is no new motion."""
+        counts = self.calibration.counts_from_command(command)
+        if counts == self._request:
+            return
+        self._closing = self._request is None or counts > self._request
+        self._request, self.object_status, self._stopped_at, self._still = counts, ObjectStatus.MOVING, None, 0
+
+    @property
+    def object_detected(self) -> bool:
+        return self.object_status == ObjectStatus.STOPPED_CLOSING
+
+    @property
+    def width_m(self) -> float:
+        """The pad gap as the bridge reads it: from the echo, through the calibration."""
+        return self.calibration.width_m(self.position_counts)
+
+    def update(self, gap_m: float, driver_speed: float, free_gap_m: float) -> None:
+        cfg = self.config
+        self.position_counts = self.calibration.counts(gap_m)
+        self._still = self._still + 1 if abs(driver_speed) < cfg.stall_speed else 0
+        if self._stopped_at is not None:
+            if abs(self.position_counts - self._stopped_at) <= cfg.latch_band_counts:
+                return  # latched
+            self.object_status, self._stopped_at = ObjectStatus.MOVING, None
+        if self.object_status != ObjectStatus.MOVING:
+            return
+        target = self.calibration.counts(free_gap_m)
+        if abs(self.position_counts - target) <= cfg.at_position_counts or gap_m <= cfg.empty_gap_m:
+            self.object_status = ObjectStatus.AT_POSITION
+        elif self._still >= cfg.stall_samples:
+            self._stopped_at = self.position_counts
+            self.object_status = ObjectStatus.STOPPED_CLOSING if self._closing else ObjectStatus.STOPPED_OPENING

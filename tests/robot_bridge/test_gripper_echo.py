@@ -1,0 +1,104 @@
+"""The simulated 2F-85's status (gPO counts, latched gOBJ) and the drop monitor reading it."""
+
+import numpy as np
+import pytest
+
+from services.robot_bridge.drop_monitor import DropMonitor, DropMonitorConfig, DropReason
+from services.robot_bridge.sim.gripper_echo import EchoConfig, GripperEcho
+from services.robot_bridge.ur.robotiq import GripperCalibration, ObjectStatus
+
+CAL = GripperCalibration(open_width_m=0.085, closed_width_m=0.0)
+COUNT_M = 0.085 / 255
+CLOSED_FREE_GAP = 0.0  # command 1 in free air: the pads meet
+DT = 0.002  # s per sample (the bridge's control period)
+
+
+def closed_on(echo: GripperEcho, width: float, samples: int = 10) -> None:
+    echo.request(1.0)
+    for _ in range(samples):
+        echo.update(width, 0.0, CLOSED_FREE_GAP)
+
+
+def test_counts_are_the_quantised_gap_and_a_held_part_latches_gobj_2():
+    echo = GripperEcho(CAL)
+    echo.request(1.0)
+    assert echo.object_status == ObjectStatus.MOVING
+    echo.update(0.05, 2.0, CLOSED_FREE_GAP)  # closing fast
+    assert echo.object_status == ObjectStatus.MOVING and echo.position_counts == round((0.085 - 0.05) / COUNT_M)
+    closed_on(echo, 0.0301)
+    assert echo.object_detected and echo.position_counts == 165
+    assert abs(echo.width_m - 0.0301) <= COUNT_M / 2  # the bridge reads the gap to a count
+    for wobble in (0.0004, -0.0006, 0.0005):  # shaken in transport, pressed on the tray floor: 1-2 counts
+        echo.update(0.0301 + wobble, 0.3, CLOSED_FREE_GAP)
+        assert echo.object_detected
+    echo.update(0.0301 - 4 * COUNT_M, 0.5, CLOSED_FREE_GAP)  # the fingers moved on: slipping out
+    assert echo.object_status == ObjectStatus.MOVING
+    for _ in range(5):
+        echo.update(0.0001, 0.0, CLOSED_FREE_GAP)
+    assert echo.object_status == ObjectStatus.AT_POSITION and not echo.object_detected
+
+
+def test_a_narrower_hold_after_a_slip_is_held_again_and_a_new_request_restarts():
+    echo = GripperEcho(CAL)
+    closed_on(echo, 0.030)
+    closed_on(echo, 0.030)  # the same request again is no new motion
+    assert echo.object_detected
+    echo.update(0.027, 0.5, CLOSED_FREE_GAP)
+    assert not echo.object_detected
+    for _ in range(3):
+        echo.update(0.020, 0.0, CLOSED_FREE_GAP)  # caught on an edge
+    assert echo.object_detected
+    echo.request(0.0)  # the release
+    assert echo.object_status == ObjectStatus.MOVING
+    for _ in range(3):
+        echo.update(0.085, 0.0, 0.085)
+    assert echo.object_status == ObjectStatus.AT_POSITION
+
+
+def test_stopped_while_opening_is_gobj_1_never_a_held_part():
+    echo = GripperEcho(CAL)
+    closed_on(echo, 0.0)
+    echo.request(0.0)
+    for _ in range(4):
+        echo.update(0.04, 0.0, 0.085)  # blocked half open
+    assert echo.object_status == ObjectStatus.STOPPED_OPENING and not echo.object_detected
+
+
+def test_closed_on_nothing_is_at_position():
+    echo = GripperEcho(CAL, EchoConfig(empty_gap_m=0.0015))
+    echo.request(1.0)
+    for _ in range(5):
+        echo.update(0.0005, 0.0, 0.0026)  # the pads met short of the free-air table's last point
+    assert echo.object_status == ObjectStatus.AT_POSITION
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_a_slip_read_through_the_echo_is_reported_within_one_period_and_one_sample(seed):
+    """The bridge's loop: one sample per control period, the monitor ticked every 10th (50 Hz). The part
+    slips out at a drawn moment and the fingers close on at the 2F-85's speed (150 mm/s)."""
+    rng = np.random.default_rng(seed)
+    period = DropMonitorConfig().period
+    for _ in range(20):
+        echo, monitor = GripperEcho(CAL), DropMonitor()
+        closed_on(echo, 0.0301)
+        monitor.update(0.0, echo.width_m, echo.object_detected)
+        monitor.arm()
+        slip_at = rng.uniform(0.05, 0.25)
+        gap, shown, event = 0.0301, None, None
+        for step in range(1, 400):
+            t = step * DT
+            moving = t >= slip_at and gap > 0.0
+            if moving:
+                gap = max(0.0, gap - 0.150 * DT)
+            echo.update(gap, 3.0 if moving else 0.0, CLOSED_FREE_GAP)
+            if shown is None and not echo.object_detected:
+                shown = t  # the first sample in which the gripper reports the loss
+            if step % 10 == 0:
+                event = monitor.update(t, echo.width_m, echo.object_detected)
+                if event is not None:
+                    break
+            else:
+                monitor.observe(echo.width_m)
+        assert event is not None and event.reason in (DropReason.OBJECT_LOST, DropReason.WIDTH)
+        assert shown is not None and shown - slip_at < 0.01  # the echo shows it within a few counts
+        assert event.t - shown <= period + DT + 1e-9
