@@ -264,9 +264,10 @@ def _add_data_commands(sub) -> None:
     b.add_argument("--kinds", nargs="+", choices=["planner", "corrector", "e2e"],
                    help="datasets to build (default all)")
     b.set_defaults(fn=_cmd_dataset_build)
-    e = ds.add_parser("export", help="export a built dataset to the LeRobot format")
+    e = ds.add_parser("export", help="export a built dataset to the LeRobot format, or to RLDS (OpenVLA/OFT)")
     e.add_argument("--data", required=True, help="a built dataset directory, e.g. OUT/planner_30hz")
-    e.add_argument("--format", choices=["lerobot-v2.1", "lerobot-v3.0"], required=True)
+    e.add_argument("--format", choices=["lerobot-v2.1", "lerobot-v3.0", "rlds"], required=True,
+                   help="rlds: TFDS written by tensorflow-datasets in .venv-rlds (made on first use)")
     e.add_argument("--out", required=True)
     e.set_defaults(fn=_cmd_dataset_export)
 

@@ -72,8 +72,8 @@ class BridgeConfig(Frozen):
     max_catchup_steps: int = 50
     # Ground-truth publication rate (Hz; simulation only, on its own key).
     truth_hz: float = 10.0
-    # A knock-out "at placement" fires once the TCP has carried the part this far (m) from where the
-    # drop monitor was armed: a drop in the transport, over the open board, not back onto the socket's
+    # A knock-out "at placement" fires once the TCP has carried the part this far (m, horizontally) from
+    # where the drop monitor was armed: a drop in the transport, over the open board, not back onto the socket's
     # lever and bracket (where a fall lands the part leaning in ways no scripted regrasp always clears).
     knock_out_transport_m: float = Field(0.10, ge=0.0)
     # The episode the cell starts in (a sim/reset message changes it).

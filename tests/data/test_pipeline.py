@@ -106,3 +106,33 @@ def test_export_passes_lerobot_doctor(pipeline, fmt):
     assert not failed, failed
     assert next(c for c in report["checks"] if c["name"].startswith("Metadata"))["severity"] == "PASS"
     assert next(c for c in report["checks"] if c["name"].startswith("Video"))["severity"] == "PASS"
+
+
+def test_export_rlds_reads_back_with_tensorflow_datasets(pipeline):
+    from vla.data.build import state_vector
+    from vla.data.errors import DataError
+    from vla.data.episode import decode_jpeg
+    from vla.data.rlds import read_rlds, rlds_python
+
+    tmp, _, built = pipeline
+    data = tmp / "ds" / "planner_10hz"
+    try:
+        rlds_python()
+    except (DataError, subprocess.SubprocessError, OSError) as exc:
+        pytest.skip(f"tensorflow-datasets could not be installed (no package index reachable): {exc}")
+    summary = export(str(data), "rlds", str(tmp / "rlds"))
+    assert summary["episodes"] == built["planner_10hz"]["episodes"] and summary["frames"] == built["planner_10hz"]["frames"]
+    back = read_rlds(Path(summary["dataset_dir"]))
+    assert back["name"] == "selfvla_planner_10hz" and back["version"] == "1.0.0"
+    found = list_episodes(data)
+    assert len(back["episodes"]) == len(found)
+    for got, (_, path) in zip(back["episodes"], found, strict=True):
+        ep = read_episode(path)
+        side = np.stack([decode_jpeg(j) for j in ep.images["side"]])
+        assert got["steps"] == len(ep) and got["instruction"] == ep.meta["instruction"]
+        assert got["image"] == got["wrist_image"] == [list(side.shape[1:]), "uint8"]
+        assert got["is_first"] == [True, False] and got["is_last"] == [False, True]
+        assert got["action_sum"] == pytest.approx(float(ep.frames["action"].astype(np.float32).sum(dtype=np.float64)),
+                                                  rel=1e-5, abs=1e-4)
+        assert got["state_sum"] == pytest.approx(float(state_vector(ep).sum(dtype=np.float64)), rel=1e-5, abs=1e-4)
+        assert abs(got["image_mean"] - float(side.mean())) < 2.0  # re-encoded as JPEG by TFDS: a little loss

@@ -13,6 +13,10 @@ def build(raw: list[str], out: str, hz: list[int] | None = None, kinds: list[str
 
 
 def export(data: str, fmt: str, out: str) -> dict:
+    if fmt == "rlds":
+        from .rlds import export_rlds
+
+        return export_rlds(Path(data), Path(out)) | {"format": fmt, "out": out}
     from .lerobot import export as do_export
 
     return do_export(Path(data), fmt, Path(out))

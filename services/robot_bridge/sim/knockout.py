@@ -7,8 +7,9 @@ import numpy as np
 
 
 class TransportKnockOut:
-    """Once scheduled, fires when the TCP has carried the part ``distance_m`` from where the drop monitor
-    last armed (the skill's transport has begun, the part well clear of its seat)."""
+    """Once scheduled, fires when the TCP has carried the part ``distance_m`` horizontally from where the
+    drop monitor last armed: the monitor arms for the lift, which goes straight up, so this is that far
+    into the transport, the part well clear of its seat."""
 
     def __init__(self, distance_m: float):
         self.distance_m = distance_m
@@ -27,7 +28,7 @@ class TransportKnockOut:
             return False
         if self._from is None:
             self._from = np.array(tcp_position, dtype=float)
-        if np.linalg.norm(np.asarray(tcp_position) - self._from) < self.distance_m:
+        if np.linalg.norm(np.asarray(tcp_position)[:2] - self._from[:2]) < self.distance_m:
             return False
         self.pending, self._from = False, None
         return True
