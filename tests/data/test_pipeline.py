@@ -110,8 +110,8 @@ def test_export_passes_lerobot_doctor(pipeline, fmt):
 
 def test_export_rlds_reads_back_with_tensorflow_datasets(pipeline):
     from vla.data.build import state_vector
-    from vla.data.errors import DataError
     from vla.data.episode import decode_jpeg
+    from vla.data.errors import DataError
     from vla.data.rlds import read_rlds, rlds_python
 
     tmp, _, built = pipeline
@@ -121,7 +121,8 @@ def test_export_rlds_reads_back_with_tensorflow_datasets(pipeline):
     except (DataError, subprocess.SubprocessError, OSError) as exc:
         pytest.skip(f"tensorflow-datasets could not be installed (no package index reachable): {exc}")
     summary = export(str(data), "rlds", str(tmp / "rlds"))
-    assert summary["episodes"] == built["planner_10hz"]["episodes"] and summary["frames"] == built["planner_10hz"]["frames"]
+    expected = built["planner_10hz"]
+    assert (summary["episodes"], summary["frames"]) == (expected["episodes"], expected["frames"])
     back = read_rlds(Path(summary["dataset_dir"]))
     assert back["name"] == "selfvla_planner_10hz" and back["version"] == "1.0.0"
     found = list_episodes(data)
