@@ -25,6 +25,7 @@ from schemas.messages import (
 )
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service, percentiles
+from services.common.workspace import cell_workspace
 from vla.checkpoints import resolve_checkpoint
 from vla.runtime import ChunkRunner, RuntimeConfig
 
@@ -127,9 +128,10 @@ class PolicyService(Service):
         super().__init__(session, cell)
         self.config = cell.section(self.name, PolicyServiceConfig)
         self.backend = make_backend(self.role, self.config)
-        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime)
+        self.workspace = cell_workspace(cell)  # the bridge's: chunks are kept inside it
+        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime, self.workspace)
         e2e = make_e2e_backend(self.role, self.config)
-        self._e2e_runner = ChunkRunner(e2e, self.config.runtime) if e2e is not None else None
+        self._e2e_runner = ChunkRunner(e2e, self.config.runtime, self.workspace) if e2e is not None else None
         self.mode: ModeAnnouncement | None = None
         self._truth: GroundTruth | None = None
         self._varied_episode = ""  # the episode whose operator variation the scripted backend runs
@@ -185,7 +187,7 @@ class PolicyService(Service):
         self.backend = make_backend(self.role, self.config, mode.operator)
         if self._truth is not None:
             self.backend.observe_truth(self._truth)
-        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime)
+        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime, self.workspace)
 
     def _on_truth(self, _key: str, truth: GroundTruth) -> None:
         self._truth = truth
@@ -216,6 +218,7 @@ class PolicyService(Service):
         return {"role": self.role, "backend": self.config.backend, "in_control": self.in_control,
                 "checkpoint": self.config.checkpoint, "e2e_checkpoint": self.config.e2e_checkpoint,
                 "chunks_sent": self.chunks_sent, "clamped_steps": self.runner.clamped_steps,
+                "workspace_clipped_steps": self.runner.workspace_clipped_steps,
                 "stopped": self.runner.stopped,
                 "mode": self.mode.mode.value if self.mode else None, "inference_ms": percentiles(self._infer_ms),
                 "episode": self._episode_id, "episode_inference_ms": percentiles(self._episode_infer_ms)}

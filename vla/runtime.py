@@ -6,9 +6,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import Field
 
 from schemas.messages import Observation
 from services.common.config import Frozen
+from services.common.workspace import Workspace
 from vla.backend import PolicyBackend
 from vla.stop_token import StopTokenConfig, decode_chunk
 
@@ -24,6 +26,11 @@ class RuntimeConfig(Frozen):
     # outlier stays inside the bridge's limits (0.25 m/s) instead of being refused there.
     max_speed: float = 0.2
     max_angular_speed: float = 1.0
+    # Chunks are kept this far (m) inside the cell's workspace (the box the bridge refuses motion outside
+    # of): a step toward the board's floor or the box's walls is cut short there instead of the whole
+    # chunk being refused and the arm held. The bridge checks from where the arm is when the chunk
+    # arrives, the runtime from the observation: the margin covers the motion in between.
+    workspace_margin_m: float = Field(0.01, ge=0.0)
 
 
 @dataclass(frozen=True)
@@ -34,12 +41,14 @@ class Decision:
 
 
 class ChunkRunner:
-    def __init__(self, backend: PolicyBackend, config: RuntimeConfig):
+    def __init__(self, backend: PolicyBackend, config: RuntimeConfig, workspace: Workspace | None = None):
         self.backend = backend
         self.config = config
+        self.workspace = workspace
         self._next_t = 0.0
         self.stopped = False
         self.clamped_steps = 0
+        self.workspace_clipped_steps = 0
 
     @property
     def step_dt(self) -> float:
@@ -71,10 +80,27 @@ class ChunkRunner:
         out[:, :6] *= scale[:, None]
         return out
 
+    def _inside(self, steps: np.ndarray, tcp_pose) -> np.ndarray:
+        """Steps whose targets, from the TCP pose of the observation, stay inside the workspace margin
+        (the translation of a step is added in the base frame, so the targets are clipped and the steps
+        taken between them)."""
+        if self.workspace is None or len(steps) == 0:
+            return steps
+        start = np.asarray(tcp_pose, dtype=float)[:3]
+        targets = start + np.cumsum(steps[:, :3], axis=0)
+        inside = self.workspace.keep_inside(start, targets, self.config.workspace_margin_m)
+        moved = np.any(np.abs(inside - targets) > 1e-9, axis=1)
+        if not moved.any():
+            return steps
+        self.workspace_clipped_steps += int(moved.sum())
+        out = steps.copy()
+        out[:, :3] = np.diff(np.vstack([start, inside]), axis=0)
+        return out
+
     def act(self, obs: Observation) -> Decision:
         chunk = np.asarray(self.backend.infer(obs), dtype=float).reshape(-1, 7)
         decoded = decode_chunk(chunk, StopTokenConfig(self.config.stop_threshold))
-        executable = self._clamped(decoded.steps[: self.config.execute_steps])
+        executable = self._inside(self._clamped(decoded.steps[: self.config.execute_steps]), obs.state.tcp_pose)
         if decoded.stopped and len(executable) == 0:
             self.stopped = True
             return Decision(None, True, decoded.stop_value)

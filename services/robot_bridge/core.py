@@ -24,6 +24,7 @@ from schemas.messages import (
     StopCommand,
 )
 from services.common.config import Frozen
+from services.common.workspace import Workspace
 from services.robot_bridge.authority import ControlAuthority
 from services.robot_bridge.drop_monitor import DropMonitor, DropMonitorConfig
 from services.robot_bridge.motion import MotionExecutor, MotionLimits, MotionState, PathWaypoint
@@ -58,15 +59,6 @@ class ControllerBackend(RobotBackend, Protocol):
     def halt(self, controlled: bool) -> None: ...  # stop what the controller runs (decelerating)
     def at_rest(self) -> bool: ...
     def fault(self) -> str: ...  # why the robot cannot move ('' when it can)
-
-
-class Workspace(Frozen):
-    # Axis-aligned box of allowed TCP positions in the robot base frame (m).
-    min_xyz: tuple[float, float, float] = (-0.80, -0.80, 0.005)
-    max_xyz: tuple[float, float, float] = (0.80, 0.80, 0.80)
-
-    def contains(self, xyz) -> bool:
-        return all(lo <= v <= hi for v, lo, hi in zip(xyz, self.min_xyz, self.max_xyz, strict=False))
 
 
 class CoreConfig(Frozen):

@@ -48,16 +48,20 @@ def test_knock_out_during_placement_is_recovered_by_the_corrector(session):
     assert 1 <= report.corrector_attempts <= cell.section("supervisor", SupervisorConfig).max_corrector_attempts
 
 
-def test_a_policy_whose_every_chunk_is_refused_still_reaches_its_time_limit(session):
-    # The workspace ends above the pre-grasp pose: every chunk of the descent is refused. The arm holds,
-    # the robot clock runs on, and the planner's phase limit ends the episode with the refusals counted.
-    cell = fast_cell(robot_bridge={"core": {"workspace": {"min_xyz": [-0.8, -0.8, 0.3]}}},
+def test_a_policy_below_the_workspace_floor_is_held_at_it_and_reaches_its_time_limit(session):
+    # The workspace ends above the pre-grasp pose. The policy runtime cuts every step of the descent at
+    # the floor (3 mm inside it) instead of sending chunks the bridge would refuse: the arm waits there,
+    # the robot clock runs on, and the planner's phase limit ends the episode.
+    floor = 0.3
+    cell = fast_cell(robot_bridge={"core": {"workspace": {"min_xyz": [-0.8, -0.8, floor]}}},
                      supervisor={"planner_time_limit_s": 6.0})
-    with start_all(session, cell, ALL):
+    with start_all(session, cell, ALL) as services:
         report = run_episode(session, cell, "ram", seed=3)
+        planner = next(s for s in services if s.name == "planner")
+        clipped = planner.runner.workspace_clipped_steps
     assert report.ended_because.startswith("planner time limit") and report.duration_s >= 6.0
-    assert report.refused_commands >= 10 and report.refused_by_reason.get("workspace", 0) >= 1, report.refused_by_reason
-    assert report.category == "refused_commands" and not report.approaching
+    assert clipped >= 10 and report.refused_by_reason.get("workspace", 0) == 0, report.refused_by_reason
+    assert report.category == "no_stop" and not report.approaching
 
 
 def test_unrecoverable_failure_ends_failed_within_the_retry_limit(session):
