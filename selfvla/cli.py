@@ -113,6 +113,11 @@ def _cmd_bench(args) -> int:
         result = approach_probe(args.checkpoint, args.task, args.trials, args.seed, args.split,
                                 stop_probability=args.stop_probability, execute_steps=args.execute_steps,
                                 cells=args.cells)
+    elif args.what == "corrector":
+        from selfvla.bench_corrector import corrector_probe
+
+        result = corrector_probe(args.task, args.trials, args.seed, args.corrector, args.corrector_checkpoint,
+                                 args.planner, hz=args.hz, split=args.split, cells=args.cells)
     elif args.what == "estop":
         from selfvla.chaos import bench_estop
 
@@ -406,23 +411,31 @@ def build_parser() -> argparse.ArgumentParser:
     chaos.add_argument("--json", action="store_true")
     chaos.set_defaults(fn=_cmd_chaos)
     bench = sub.add_parser("bench", help="benchmarks that print numbers")
-    bench.add_argument("what", choices=["codec", "bus", "sim", "loop", "policy", "estop"])
+    bench.add_argument("what", choices=["codec", "bus", "sim", "loop", "policy", "corrector", "estop"])
     bench.add_argument("--remote", action="store_true",
                        help="`bench bus`: observation -> chunk through a two-host cell (two network namespaces on "
                             "this machine, root only) beside openpi's websocket transport over the same link")
     bench.add_argument("--checkpoint", default="planner_10hz",
                        help="`bench policy`: planner checkpoint (file or shipped name)")
-    bench.add_argument("--task", choices=["cpu", "ram"], default="ram", help="`bench policy`: task")
-    bench.add_argument("--trials", type=int, default=10, help="`bench policy`: held-out approaches")
-    bench.add_argument("--seed", type=int, default=0, help="`bench policy`: draws the placements")
+    bench.add_argument("--task", choices=["cpu", "ram"], default="ram", help="`bench policy`, `bench corrector`: task")
+    bench.add_argument("--trials", type=int, default=10, help="`bench policy`, `bench corrector`: trials")
+    bench.add_argument("--seed", type=int, default=0, help="`bench policy`, `bench corrector`: draws the placements")
     bench.add_argument("--split", choices=["paper8", "train", "test"], default="test",
                        help="`bench policy`: placements")
     bench.add_argument("--stop-probability", type=float, default=0.5, help="`bench policy`: stop-token threshold")
     bench.add_argument("--execute-steps", type=int, default=None,
                        help="`bench policy`: steps of each chunk run before the next inference "
                             "(default: the whole chunk)")
+    bench.add_argument("--corrector", choices=["torch", "scripted"], default="torch",
+                       help="`bench corrector`: the corrector's backend (scripted: the privileged operator's bound)")
+    bench.add_argument("--corrector-checkpoint", default=None,
+                       help="`bench corrector`: the corrector's checkpoint (default: the shipped one of --hz)")
+    bench.add_argument("--planner", choices=["scripted", "torch"], default="scripted",
+                       help="`bench corrector`: the planner in front of it")
+    bench.add_argument("--hz", type=int, choices=[10, 30], default=10, help="`bench corrector`: policy rate")
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop` and `bench estop`")
-    bench.add_argument("--cells", type=int, default=1, help="`bench policy`: in-process cells in parallel")
+    bench.add_argument("--cells", type=int, default=1,
+                       help="`bench policy`, `bench corrector`: in-process cells in parallel")
     bench.add_argument("--infer-only", action="store_true",
                        help="`bench policy`: time the backend's infer() alone per chunk (p50/p99), each engine, "
                             "one thread, on rendered observations; no cell, no episodes")

@@ -1,0 +1,82 @@
+"""``selfvla bench corrector``: the corrector on knock-outs, faster to iterate than ``selfvla eval
+--knock-out``: the live services on in-process cells (no supervisord), fast pacing, the part knocked
+out of the fingers in the transport (episode option ``knock_out``), the skill resumed after the
+corrector's stop token. The planner is the scripted (privileged) one by default, so the probe measures
+the corrector alone; ``--planner torch`` puts the learned planner in front of it.
+
+Per trial: whether the drop was seen (a corrector phase), whether the part was recovered (the episode's
+final success after a correction), the time from the drop to the corrector's stop token (its phase in
+the timeline), its attempts; over all trials, the corrector's inference time per chunk from its
+service's status."""
+
+from __future__ import annotations
+
+import contextlib
+
+from tqdm import tqdm
+
+from schemas.messages import EpisodeOptions, EpisodeReport, Mode
+from selfvla.bus_client import cell_status
+from selfvla.evaluate import run_episode, run_on_cells, trial_row, trial_seeds
+from selfvla.local_cell import local_cell
+from services.common.config import CellConfig, load_config
+from services.common.service import percentiles
+
+
+def probe_cell(corrector: str, checkpoint: str, planner: str, planner_checkpoint: str, hz: int) -> CellConfig:
+    runtime = {"rate_hz": float(hz)}
+
+    def section(backend: str, ckpt: str) -> dict:
+        return {"backend": backend, "runtime": runtime, **({"checkpoint": ckpt} if backend == "torch" else {})}
+
+    return load_config(None).with_overrides({"services": {
+        "robot_bridge": {"pacing": "fast"},
+        "planner": section(planner, planner_checkpoint), "corrector": section(corrector, checkpoint),
+        "supervisor": {"planner_backend": planner, "corrector_backend": corrector}}})
+
+
+def correction_row(seed: int, report: EpisodeReport | None, refusal: str = "") -> dict:
+    """One knock-out trial: the evaluation's row, plus what the corrector did."""
+    row = trial_row(seed, report, refusal)
+    phases = [] if report is None else [e for e in report.timeline if e.mode is Mode.CORRECTOR]
+    row["dropped"] = bool(phases)
+    row["recovered"] = bool(phases) and bool(row["final_success"])
+    # from the first drop to the last corrector stop token (resumed skills in between included)
+    row["recover_s"] = round(phases[-1].t_end - phases[0].t_start, 2) if phases else None
+    return row
+
+
+def corrector_probe(task: str, trials: int, seed: int, corrector: str = "torch", checkpoint: str | None = None,
+                    planner: str = "scripted", planner_checkpoint: str | None = None, hz: int = 10,
+                    split: str = "test", cells: int = 1, progress: bool = True) -> dict:
+    checkpoint = checkpoint or f"corrector_{hz}hz"
+    cell = probe_cell(corrector, checkpoint, planner, planner_checkpoint or f"planner_{hz}hz", hz)
+    options = EpisodeOptions(split=split, knock_out="placement")
+    statuses: list[dict] = []
+
+    def run(session, running_cell, placement_seed):
+        return correction_row(placement_seed, *run_episode(session, running_cell, task, "selfvla", placement_seed,
+                                                           options, 900.0))
+
+    @contextlib.contextmanager
+    def open_cell(_index: int):
+        with local_cell(cell) as running:
+            yield running.session, running.cell
+
+    seeds = trial_seeds(seed, trials)
+    with tqdm(total=trials, desc=f"corrector {task}", unit="ep", disable=not progress) as bar:
+        by_seed, wall = run_on_cells(cells, open_cell, seeds, run, bar,
+                                     after_cell=lambda session, c: statuses.append(cell_status(session, c)))
+    rows = [by_seed[s] for s in seeds]
+    dropped = [r for r in rows if r["dropped"]]
+    recovered = [r for r in dropped if r["recovered"]]
+    extra = [s["services"]["corrector"].get("extra", {}) for s in statuses]
+    return {"task": task, "corrector": corrector, "checkpoint": checkpoint if corrector == "torch" else None,
+            "planner": planner, "split": split, "trials": trials, "dropped": len(dropped),
+            "recovered": len(recovered), "recovery_rate": round(len(recovered) / len(dropped), 3) if dropped else None,
+            "time_to_recover_s": percentiles([r["recover_s"] for r in recovered]) or {},
+            "corrector_attempts": percentiles([r["corrector_attempts"] for r in dropped]) or {},
+            "categories": sorted({r["category"] for r in rows if r["category"]}),
+            "inference_ms": [e.get("inference_ms") for e in extra],
+            "workspace_clipped_steps": sum(e.get("workspace_clipped_steps", 0) for e in extra),
+            "wall_s": round(wall, 1), "episodes": rows}
