@@ -18,6 +18,13 @@ from services.common.lifetime import die_with_parent, stop_on_signals, wait_for_
 from services.common.logs import log_event, setup_logging
 from services.common.session import zenoh_config
 
+# Zenoh closes a link whose lease ran out on a worker of its RX runtime (2 threads by default), and its
+# TCP and TLS links set SO_LINGER to 10 s (compiled in): a dead link with data still queued blocks that
+# worker in close(2) for 10 s. The GPU host's two clients die together when their link is cut, so both
+# workers blocked and the router read nothing from any link, the robot host's own included, for 10 s.
+# Enough workers that the dead links of every remote client can linger while the others run.
+ROUTER_RUNTIME = "(rx: (worker_threads: 8))"
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m services.common.router")
@@ -30,6 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     # Zenoh's own warnings (a refused TLS handshake, a closed link) go to this log too: RUST_LOG overrides.
     zenoh.init_log_from_env_or("warn")
+    os.environ.setdefault("ZENOH_RUNTIME", ROUTER_RUNTIME)  # read when the first session starts its runtimes
     session = zenoh.open(zenoh_config(cell, "router"))
     log_event(log, logging.INFO, "router listening", endpoint=cell.zenoh.endpoint, zid=str(session.zid()))
     wait_for_stop(stop)

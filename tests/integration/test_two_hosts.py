@@ -94,6 +94,10 @@ def test_a_cut_link_stops_the_arm_and_fails_the_episode_and_the_gpu_host_rejoins
     assert result["planner_lost_after_cut_s"] <= 3 * CONTROL_LEASE_MS / 1000, result
     assert result["ended_because"] in ("service missing: planner", "service missing: corrector"), result
     assert not result["final_success"]
+    # The robot host's own traffic goes on through the router while the dead links close: the robot state
+    # keeps coming (100 Hz). A router short of RX workers stopped reading every link for the 10 s of the
+    # dead links' SO_LINGER (services/common/router.py).
+    assert result["longest_state_gap_after_cut_s"] < 2.0, result
     print("cut:", result)  # the figures (-s shows them)
     # The link back: the GPU host's clients reconnect by themselves, and the next episode runs.
     deadline = time.monotonic() + 60.0
