@@ -56,9 +56,8 @@ _DESCENT_START = 0.06  # m above the grasp TCP: the descent's via point (the reg
 _DESCENT_CHECKS = (_DESCENT_START, 0.045, 0.03, 0.02, 0.01, 0.005, 0.0)  # m above the grasp TCP, open
 _CLOSE_CHECK_MARGIN = 0.002  # m: the closing configurations checked go this far past the grasp width
 _GRIPPER_TABLE_POINTS = 12  # gripper configurations measured from open to closed
-_GRIPPER_TABLE_SETTLE_S = 0.15  # s of free-air closing per configuration
-_FREE_GAP_MAX_SETTLE_S = 1.0  # s: the fingers at rest in free air (the echo's reached positions)
-_FREE_GAP_REST_SPEED = 1e-3  # rad/s of the finger driver: at rest
+_GRIPPER_MAX_SETTLE_S = 1.0  # s of free-air closing per configuration, at most (until the fingers rest)
+_GRIPPER_REST_SPEED = 1e-3  # rad/s of the finger driver: at rest
 _PAD_OVERHANG = 0.002  # a pad may overhang the part's end by this much (m)
 _GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried in order
 _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
@@ -126,8 +125,8 @@ class SimCell:
             np.arange(m.jnt_qposadr[j], ends[j]) for j in range(m.njnt)
             if m.body_rootid[m.jnt_bodyid[j]] == self._robot_root and m.jnt_qposadr[j] not in self._arm_qpos])
         self._gripper_table: list[tuple[float, np.ndarray]] | None = None  # see _gripper_configs
-        self._free_gaps = self._free_gap_table()
-        free_gaps = self._free_gaps[1]
+        free_gaps = np.array([gap for gap, _ in self._gripper_configs()])
+        self._free_gaps = (np.linspace(0.0, 1.0, len(free_gaps)), free_gaps)
         # the echo's counts span the pad gap from fully open to the pads touching
         self.gripper_echo = GripperEcho(GripperCalibration(open_width_m=free_gaps[0], closed_width_m=0.0),
                                         EchoConfig(empty_gap_m=self.config.gripper_empty_width))
@@ -344,41 +343,27 @@ class SimCell:
         return True
 
     def _gripper_configs(self) -> list[tuple[float, np.ndarray]]:
-        """(pad gap m, gripper joint qpos) from open to closed, measured once: the gripper closing in
-        free air, the arm at home, on a scratch copy of the model (the parts parked)."""
+        """(pad gap m, gripper joint qpos) from open to closed (commands evenly spaced over 0..1), where
+        the fingers come to rest in free air: the arm at home, on a scratch copy of the model (the parts
+        parked), measured once. The regrasp's clearance check closes through these configurations, and
+        the simulated 2F-85 reports the fingers at one of these gaps as at the requested position."""
         if self._gripper_table is None:
             m = self.model
             d = mujoco.MjData(m)
             d.qpos[self._arm_qpos] = self.home_q
             d.ctrl[self._arm._act] = self.home_q
-            gap_steps = []
-            dt = float(m.opt.timestep)
+            table = []
             for command in np.linspace(0.0, 1.0, _GRIPPER_TABLE_POINTS):
                 d.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
-                for _ in range(int(round(_GRIPPER_TABLE_SETTLE_S / dt))):
+                still = 0
+                for _ in range(int(round(_GRIPPER_MAX_SETTLE_S / float(m.opt.timestep)))):
                     mujoco.mj_step(m, d)
-                gap = float(max(d.sensordata[self._gap_adr], 0.0))
-                gap_steps.append((gap, d.qpos[self._gripper_qpos].copy()))
-            self._gripper_table = gap_steps
+                    still = still + 1 if abs(d.qvel[self._gripper_driver_dof]) < _GRIPPER_REST_SPEED else 0
+                    if still >= 10:
+                        break
+                table.append((float(max(d.sensordata[self._gap_adr], 0.0)), d.qpos[self._gripper_qpos].copy()))
+            self._gripper_table = table
         return self._gripper_table
-
-    def _free_gap_table(self) -> tuple[np.ndarray, np.ndarray]:
-        """(commands, pad gaps m) where the fingers come to rest in free air, from open to closed: the
-        positions the simulated 2F-85 reports as reached (gOBJ 3). Measured once on a scratch copy."""
-        m, d = self.model, mujoco.MjData(self.model)
-        d.qpos[self._arm_qpos] = self.home_q
-        d.ctrl[self._arm._act] = self.home_q
-        commands, gaps = np.linspace(0.0, 1.0, _GRIPPER_TABLE_POINTS), []
-        for command in commands:
-            d.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
-            still = 0
-            for _ in range(int(round(_FREE_GAP_MAX_SETTLE_S / float(m.opt.timestep)))):
-                mujoco.mj_step(m, d)
-                still = still + 1 if abs(d.qvel[self._gripper_driver_dof]) < _FREE_GAP_REST_SPEED else 0
-                if still >= 10:
-                    break
-            gaps.append(float(max(d.sensordata[self._gap_adr], 0.0)))
-        return commands, np.asarray(gaps)
 
     def _grasp_contacts(self) -> GraspContacts:
         comp = self._task.component_geoms
