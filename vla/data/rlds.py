@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from services.common.config import repo_root
+
 from .build import state_vector
 from .episode import decode_jpeg, list_episodes, read_episode
 from .errors import DataError
@@ -27,10 +29,6 @@ from .errors import DataError
 RLDS_PACKAGES = ("tensorflow-cpu>=2.16,<2.23", "tensorflow-datasets>=4.9,<5")
 BUILDER = Path(__file__).with_name("rlds_builder.py")
 _TIMEOUT_S = 3600
-
-
-def repo_root() -> Path:
-    return Path(__file__).resolve().parents[2]
 
 
 def rlds_python() -> Path:
