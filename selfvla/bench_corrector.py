@@ -11,14 +11,9 @@ service's status."""
 
 from __future__ import annotations
 
-import contextlib
-
-from tqdm import tqdm
-
 from schemas.messages import EpisodeOptions, EpisodeReport, Mode
-from selfvla.bus_client import cell_status
-from selfvla.evaluate import run_episode, run_on_cells, trial_row, trial_seeds
-from selfvla.local_cell import local_cell
+from selfvla.bench_policy import probe_episodes
+from selfvla.evaluate import trial_row, trial_seeds
 from services.common.config import CellConfig, load_config
 from services.common.service import percentiles
 
@@ -52,22 +47,8 @@ def corrector_probe(task: str, trials: int, seed: int, corrector: str = "torch",
     checkpoint = checkpoint or f"corrector_{hz}hz"
     cell = probe_cell(corrector, checkpoint, planner, planner_checkpoint or f"planner_{hz}hz", hz)
     options = EpisodeOptions(split=split, knock_out="placement")
-    statuses: list[dict] = []
-
-    def run(session, running_cell, placement_seed):
-        return correction_row(placement_seed, *run_episode(session, running_cell, task, "selfvla", placement_seed,
-                                                           options, 900.0))
-
-    @contextlib.contextmanager
-    def open_cell(_index: int):
-        with local_cell(cell) as running:
-            yield running.session, running.cell
-
-    seeds = trial_seeds(seed, trials)
-    with tqdm(total=trials, desc=f"corrector {task}", unit="ep", disable=not progress) as bar:
-        by_seed, wall = run_on_cells(cells, open_cell, seeds, run, bar,
-                                     after_cell=lambda session, c: statuses.append(cell_status(session, c)))
-    rows = [by_seed[s] for s in seeds]
+    rows, statuses, wall = probe_episodes(cell, task, options, trial_seeds(seed, trials), cells, correction_row,
+                                          f"corrector {task}", progress)
     dropped = [r for r in rows if r["dropped"]]
     recovered = [r for r in dropped if r["recovered"]]
     extra = [s["services"]["corrector"].get("extra", {}) for s in statuses]

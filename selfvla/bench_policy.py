@@ -47,27 +47,35 @@ def probe_cell(checkpoint: str, stop_probability: float = 0.5, execute_steps: in
         "supervisor": {"planner_backend": section["backend"]}}})
 
 
-def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: str = "test", progress: bool = True,
-                   stop_probability: float = 0.5, execute_steps: int | None = None, cells: int = 1,
-                   planner: dict | None = None, bridge: dict | None = None) -> dict:
-    cell = probe_cell(checkpoint, stop_probability, execute_steps, planner, bridge)
-    options = EpisodeOptions(split=split, stop_after="approach")
+def probe_episodes(cell, task: str, options: EpisodeOptions, seeds: list[int], cells: int, make_row,
+                   desc: str, progress: bool = True) -> tuple[list[dict], list[dict], float]:
+    """SELF-VLA episodes of ``task`` on ``cells`` in-process cells of ``cell``, one per placement seed:
+    their rows (``make_row(seed, report, refusal)``, in seed order), each cell's status when it is done,
+    and the wall time."""
     statuses: list[dict] = []
 
     def run(session, running_cell, placement_seed):
-        return trial_row(placement_seed, *run_episode(session, running_cell, task, "selfvla", placement_seed,
-                                                      options, 900.0))
+        return make_row(placement_seed, *run_episode(session, running_cell, task, "selfvla", placement_seed,
+                                                     options, 900.0))
 
     @contextlib.contextmanager
     def open_cell(_index: int):
         with local_cell(cell) as running:
             yield running.session, running.cell
 
-    seeds = trial_seeds(seed, trials)
-    with tqdm(total=trials, desc=f"approach {task}", unit="ep", disable=not progress) as bar:
+    with tqdm(total=len(seeds), desc=desc, unit="ep", disable=not progress) as bar:
         by_seed, wall = run_on_cells(cells, open_cell, seeds, run, bar,
                                      after_cell=lambda session, c: statuses.append(cell_status(session, c)))
-    rows = [by_seed[s] for s in seeds]
+    return [by_seed[s] for s in seeds], statuses, wall
+
+
+def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: str = "test", progress: bool = True,
+                   stop_probability: float = 0.5, execute_steps: int | None = None, cells: int = 1,
+                   planner: dict | None = None, bridge: dict | None = None) -> dict:
+    cell = probe_cell(checkpoint, stop_probability, execute_steps, planner, bridge)
+    options = EpisodeOptions(split=split, stop_after="approach")
+    rows, statuses, wall = probe_episodes(cell, task, options, trial_seeds(seed, trials), cells, trial_row,
+                                          f"approach {task}", progress)
     stops = [r for r in rows if "stop_error" in r]
     planner = [s["services"]["planner"].get("extra", {}) for s in statuses]
     bridge = [s["services"]["robot_bridge"] for s in statuses]
