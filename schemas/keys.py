@@ -152,7 +152,7 @@ KEY_TABLE: tuple[KeySpec, ...] = (
     KeySpec("cmd_stop", "put", "StopCommand", ("skills", "supervisor"), ("robot_bridge", TOOLS),
             "controlled or immediate stop; accepted from the supervisor at any epoch"),
     KeySpec("cmd_drop_monitor", "put", "DropMonitorCommand", ("skills",), ("robot_bridge", TOOLS),
-            "arm or disarm the bridge's 50 Hz drop monitor (placement transport)"),
+            "arm or disarm the bridge's 50 Hz drop monitor (the carry, lift to release)"),
     KeySpec("motion_progress", "put", "MotionProgress", ("robot_bridge",), ("skills",),
             "progress of the current path: last waypoint reached, running/done/rejected/stopped"),
     KeySpec("event_drop", "put", "DropEvent", ("robot_bridge",), ("skills", TOOLS),

@@ -15,7 +15,10 @@ from .bridge_driver import HELD_OUT, bridge_driver, knock_out_is_reported, relea
 
 OFFSETS = [("cpu", 0.010, 0.0), ("cpu", 0.0, 0.010), ("cpu", -0.010, 0.0),  # (dx, dy) in the pre-grasp TCP frame
            ("ram", 0.010, 0.0),  # along the slot: a finger lands on a latch tower
-           ("ram", 0.0, 0.003), ("ram", 0.0, -0.003)]  # y closes across the slot: the module tilts and jams
+           # y closes across the slot: the module tilts and jams. Placement 2 from +y: placed at 2, 2.5 and
+           # 3 mm, not at 3.5, 4 and 5 mm (since the bridge reads the gripper's width in the 2F-85's 0.33 mm
+           # counts, its close settles sooner); from -y not at 3 and 4 mm.
+           ("ram", 0.0, 0.004), ("ram", 0.0, -0.003)]
 
 
 @pytest.fixture

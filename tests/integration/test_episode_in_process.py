@@ -31,7 +31,9 @@ def test_stop_offset_fails_in_the_disassembly_stage(session):
     assert not report.approaching  # stopped outside the valid pre-grasp region
     assert not report.disassembly and not report.final_success
     assert Mode.SKILL in [e.mode for e in report.timeline]  # the skill ran and failed physically
-    assert "skill failed: grasp_failed" in report.ended_because  # where it failed
+    # where it failed: the part left the fingers in the lift (waypoint 16, the pick-up), which the drop
+    # monitor, armed for the whole carry, reports before the lift's grasp re-check would
+    assert "skill failed: dropped at waypoint 16" in report.ended_because, report.ended_because
 
 
 def test_knock_out_during_placement_is_recovered_by_the_corrector(session):

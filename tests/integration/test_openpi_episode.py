@@ -24,5 +24,6 @@ def test_the_openpi_backend_against_serve_policy_drives_the_approach_like_the_ch
         stop.set()
         thread.join(timeout=10)
     local = approach_probe("planner_10hz", "ram", trials=1, seed=11, progress=False)
-    assert remote["stopped"] == 1 and remote["chunks_accepted"] > 10 and server.served >= remote["chunks_accepted"]
+    assert remote["stopped"] == 1 and server.served >= remote["chunks_accepted"] > 0
+    assert remote["chunks_accepted"] == local["chunks_accepted"], (remote, local)  # the same approach, chunk by chunk
     assert remote["episodes"][0]["stop_error"] == local["episodes"][0]["stop_error"], (remote, local)
