@@ -14,27 +14,27 @@ DT = 0.002  # s per sample (the bridge's control period)
 
 
 def closed_on(echo: GripperEcho, width: float, samples: int = 10) -> None:
-    echo.request(1.0)
+    echo.request(1.0, CLOSED_FREE_GAP)
     for _ in range(samples):
-        echo.update(width, 0.0, CLOSED_FREE_GAP)
+        echo.update(width, 0.0)
 
 
 def test_counts_are_the_quantised_gap_and_a_held_part_latches_gobj_2():
     echo = GripperEcho(CAL)
-    echo.request(1.0)
+    echo.request(1.0, CLOSED_FREE_GAP)
     assert echo.object_status == ObjectStatus.MOVING
-    echo.update(0.05, 2.0, CLOSED_FREE_GAP)  # closing fast
+    echo.update(0.05, 2.0)  # closing fast
     assert echo.object_status == ObjectStatus.MOVING and echo.position_counts == round((0.085 - 0.05) / COUNT_M)
     closed_on(echo, 0.0301)
     assert echo.object_detected and echo.position_counts == 165
     assert abs(echo.width_m - 0.0301) <= COUNT_M / 2  # the bridge reads the gap to a count
     for wobble in (0.0004, -0.0006, 0.0005):  # shaken in transport, pressed on the tray floor: 1-2 counts
-        echo.update(0.0301 + wobble, 0.3, CLOSED_FREE_GAP)
+        echo.update(0.0301 + wobble, 0.3)
         assert echo.object_detected
-    echo.update(0.0301 - 4 * COUNT_M, 0.5, CLOSED_FREE_GAP)  # the fingers moved on: slipping out
+    echo.update(0.0301 - 4 * COUNT_M, 0.5)  # the fingers moved on: slipping out
     assert echo.object_status == ObjectStatus.MOVING
     for _ in range(5):
-        echo.update(0.0001, 0.0, CLOSED_FREE_GAP)
+        echo.update(0.0001, 0.0)
     assert echo.object_status == ObjectStatus.AT_POSITION and not echo.object_detected
 
 
@@ -43,32 +43,32 @@ def test_a_narrower_hold_after_a_slip_is_held_again_and_a_new_request_restarts()
     closed_on(echo, 0.030)
     closed_on(echo, 0.030)  # the same request again is no new motion
     assert echo.object_detected
-    echo.update(0.027, 0.5, CLOSED_FREE_GAP)
+    echo.update(0.027, 0.5)
     assert not echo.object_detected
     for _ in range(3):
-        echo.update(0.020, 0.0, CLOSED_FREE_GAP)  # caught on an edge
+        echo.update(0.020, 0.0)  # caught on an edge
     assert echo.object_detected
-    echo.request(0.0)  # the release
+    echo.request(0.0, 0.085)  # the release
     assert echo.object_status == ObjectStatus.MOVING
     for _ in range(3):
-        echo.update(0.085, 0.0, 0.085)
+        echo.update(0.085, 0.0)
     assert echo.object_status == ObjectStatus.AT_POSITION
 
 
 def test_stopped_while_opening_is_gobj_1_never_a_held_part():
     echo = GripperEcho(CAL)
     closed_on(echo, 0.0)
-    echo.request(0.0)
+    echo.request(0.0, 0.085)
     for _ in range(4):
-        echo.update(0.04, 0.0, 0.085)  # blocked half open
+        echo.update(0.04, 0.0)  # blocked half open
     assert echo.object_status == ObjectStatus.STOPPED_OPENING and not echo.object_detected
 
 
 def test_closed_on_nothing_is_at_position():
     echo = GripperEcho(CAL, EchoConfig(empty_gap_m=0.0015))
-    echo.request(1.0)
+    echo.request(1.0, 0.0026)
     for _ in range(5):
-        echo.update(0.0005, 0.0, 0.0026)  # the pads met short of the free-air table's last point
+        echo.update(0.0005, 0.0)  # the pads met short of the free-air table's last point
     assert echo.object_status == ObjectStatus.AT_POSITION
 
 
@@ -90,7 +90,7 @@ def test_a_slip_read_through_the_echo_is_reported_within_one_period_and_one_samp
             moving = t >= slip_at and gap > 0.0
             if moving:
                 gap = max(0.0, gap - 0.150 * DT)
-            echo.update(gap, 3.0 if moving else 0.0, CLOSED_FREE_GAP)
+            echo.update(gap, 3.0 if moving else 0.0)
             if shown is None and not echo.object_detected:
                 shown = t  # the first sample in which the gripper reports the loss
             if step % 10 == 0:

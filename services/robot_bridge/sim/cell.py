@@ -229,7 +229,7 @@ class SimCell:
             self._failure_from_seat = not self._task.out_of_seat(self.data)
         self._gripper_cmd = command
         self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
-        self.gripper_echo.request(command)
+        self.gripper_echo.request(command, float(np.interp(command, *self._free_gaps)))
 
     def gripper_command(self) -> float:
         return self._gripper_cmd
@@ -247,9 +247,7 @@ class SimCell:
         return float(max(self.data.sensordata[self._gap_adr], 0.0))
 
     def _update_gripper_echo(self) -> None:
-        d = self.data
-        free_gap = float(np.interp(self._gripper_cmd, *self._free_gaps))
-        self.gripper_echo.update(self.pad_gap(), float(d.qvel[self._gripper_driver_dof]), free_gap)
+        self.gripper_echo.update(self.pad_gap(), float(self.data.qvel[self._gripper_driver_dof]))
 
     # --- ground truth ----------------------------------------------------------------------------
 

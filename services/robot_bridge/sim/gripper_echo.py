@@ -9,8 +9,9 @@ leaves it at 2. Once the fingers move on by more than ``latch_band_counts`` (a p
 back to 0, and then to 3 at the requested position, or to 2 again on a narrower hold. Closed on nothing,
 the pads meet at the end of the stroke: 3, as the firmware reports its mechanical end.
 
-Pure logic: the simulated cell feeds :meth:`GripperEcho.update` once per physics step with the pad gap,
-the driver joint's speed and the pad gap the fingers reach in free air at the current command.
+Pure logic: the simulated cell gives :meth:`GripperEcho.request` each command with the pad gap the
+fingers reach in free air at it, and feeds :meth:`GripperEcho.update` once per physics step with the pad
+gap and the driver joint's speed.
 """
 
 from __future__ import annotations
@@ -38,15 +39,18 @@ class GripperEcho:
         self.position_counts = calibration.open_counts
         self.object_status = ObjectStatus.AT_POSITION
         self._request: int | None = None
+        self._target = calibration.open_counts  # the echo at the requested position (free air)
         self._closing = False
         self._stopped_at: int | None = None  # the echo where the fingers stopped (gOBJ 1 or 2)
         self._still = 0
 
-    def request(self, command: float) -> None:
-        """A position request (0 open .. 1 closed). The same request again is no new motion."""
+    def request(self, command: float, free_gap_m: float) -> None:
+        """A position request (0 open .. 1 closed), whose position the fingers reach at ``free_gap_m`` in
+        free air. The same request again is no new motion."""
         counts = self.calibration.counts_from_command(command)
         if counts == self._request:
             return
+        self._target = self.calibration.counts(free_gap_m)
         self._closing = self._request is None or counts > self._request
         self._request, self.object_status, self._stopped_at, self._still = counts, ObjectStatus.MOVING, None, 0
 
@@ -59,7 +63,7 @@ class GripperEcho:
         """The pad gap as the bridge reads it: from the echo, through the calibration."""
         return self.calibration.width_m(self.position_counts)
 
-    def update(self, gap_m: float, driver_speed: float, free_gap_m: float) -> None:
+    def update(self, gap_m: float, driver_speed: float) -> None:
         cfg = self.config
         self.position_counts = self.calibration.counts(gap_m)
         self._still = self._still + 1 if abs(driver_speed) < cfg.stall_speed else 0
@@ -69,8 +73,7 @@ class GripperEcho:
             self.object_status, self._stopped_at = ObjectStatus.MOVING, None
         if self.object_status != ObjectStatus.MOVING:
             return
-        target = self.calibration.counts(free_gap_m)
-        if abs(self.position_counts - target) <= cfg.at_position_counts or gap_m <= cfg.empty_gap_m:
+        if abs(self.position_counts - self._target) <= cfg.at_position_counts or gap_m <= cfg.empty_gap_m:
             self.object_status = ObjectStatus.AT_POSITION
         elif self._still >= cfg.stall_samples:
             self._stopped_at = self.position_counts
