@@ -251,8 +251,9 @@ class SupervisorService(Service):
         if state.fault:
             self._perform(self.machine.robot_fault(self.now, state.fault))
         truth = self.truth
-        # the pre-grasp pose moves with the component: judge against a truth sample of this moment
-        if truth is not None and self.machine.mode in ACTIVE and abs(state.t - truth.t) <= TRUTH_MAX_AGE_S:
+        # Only the end-to-end approach is judged on where the TCP passed (SELF-VLA's where the planner
+        # stopped); the pre-grasp pose moves with the component: against a truth sample of this moment.
+        if truth is not None and self.machine.mode is Mode.E2E and abs(state.t - truth.t) <= TRUTH_MAX_AGE_S:
             self.truth_log.observe_tcp(state.tcp_pose, truth.pregrasp_pose, truth.pregrasp_tolerance_m,
                                        truth.pregrasp_tolerance_rad)
 
