@@ -193,10 +193,13 @@ def _operator_part(episode, plan: EpisodePlan, config: RecordConfig):
     seqs = episode.frames["obs_seq"]
     t0 = float(episode.frames["t"][seqs == planner[0].obs_seq][0])
     t_taken = float(episode.frames["t"][seqs == taken.obs_seq][0])
+    last_learned = [a for a in planner if a.policy != "scripted" and a.obs_seq < taken.obs_seq][-1:]
+    t_learned = float(episode.frames["t"][seqs == last_learned[0].obs_seq][0]) if last_learned else t0
     after_s = plan.options.operator.takeover_after_s
     part = episode.select(np.flatnonzero(seqs >= taken.obs_seq))
     part.meta["takeover"] = {"because": "time" if t_taken - t0 >= after_s - 1e-6 else "stop",
                              "t_s": round(t_taken - t0, 3), "after_s": round(after_s, 3),
+                             "last_learned_t_s": round(t_learned - t0, 3),
                              "checkpoint": config.takeover_checkpoint}
     part.meta["frames"] = len(part)
     part.bus = episode.bus

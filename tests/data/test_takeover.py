@@ -14,8 +14,9 @@ def test_the_operator_takes_over_from_the_learned_planner_and_only_its_part_is_r
     episode = read_episode(path, bus=True)
     takeover = episode.meta["takeover"]
     # the learned planner, 1 s in, is still on its way (it needs 3-5 s): the operator took over at its
-    # first inference after 1 s (one per 4-step chunk at 10 Hz)
-    assert takeover["because"] == "time" and 1.0 <= takeover["t_s"] <= 1.0 + 0.4 + 0.01
+    # first inference from 1 s on; the learned one's last answer was to an observation before 1 s (when the
+    # inferences fall in robot time depends on the chunks' ends and the 30 Hz stream, not on a fixed period)
+    assert takeover["because"] == "time" and takeover["last_learned_t_s"] < 1.0 <= takeover["t_s"]
     assert episode.meta["ended_because"].startswith("stopped after approach")
     # no frame from before the takeover: the first is the state taken over, the learned chunks are on the bus
     first_t = episode.frames["t"][0]
