@@ -25,8 +25,11 @@ session) and measure only what reaches a tool on the bus. They print numbers; th
   held at that first step. A held part moves with the TCP (at most the path's 2 m/s^2 in the
   transport; the bridge caps any command at 3 m/s^2), while the knock-out's poke accelerates it at
   50-250 m/s^2 from the step after the one the bridge issued it in, so the step found is the knock-out's
-  to within one physics step (2 ms). Each event lists its ``reason`` and the highest acceleration of
-  the held part before the knock-out (the margin to the threshold).
+  to within one physics step (2 ms). ``contact_lost_to_event_ms``: from the first step after it at
+  which the pads no longer both touch the part (``component_held`` false) to the event: the part of the
+  latency that is the monitor's, where the rest is the part sliding out between the pads. Each event
+  lists its ``reason`` and the highest acceleration of the held part before the knock-out (the margin
+  to the threshold).
 
   ``monitor_period_ms``: wall-clock period of the 50 Hz monitor in ``realtime`` pacing, from one RAM
   knock-out episode: the monitor runs in the same control step as every second robot-state publication
@@ -36,6 +39,7 @@ session) and measure only what reaches a tool on the bus. They print numbers; th
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -75,31 +79,33 @@ def bench_cell(pacing: str, **bridge) -> CellConfig:
 
 class _Tap:
     """Wall-clock arrival of every message on some keys. A measuring tool, not a service: its callbacks
-    only stamp and append (decoding comes later), so the stamps are arrival times."""
+    only stamp and append (decoding comes later), so the stamps are arrival times. Kept per key: with the
+    truth on every physics step a shared list grows by thousands a second, and a scan of it on every
+    poll would hold the GIL the in-process services need."""
 
     def __init__(self, session, keys: dict[str, str]):
-        self.arrivals: list[tuple[str, float, bytes]] = []
+        self._arrivals: dict[str, list[tuple[float, bytes]]] = {name: [] for name in keys.values()}
+        self._arrived = {name: threading.Event() for name in keys.values()}
         self._subs = [session.declare_subscriber(key, self._stamp(name)) for key, name in keys.items()]
 
     def _stamp(self, name: str):
         def on_sample(sample) -> None:
-            self.arrivals.append((name, time.perf_counter(), sample.payload.to_bytes()))
+            self._arrivals[name].append((time.perf_counter(), sample.payload.to_bytes()))
+            self._arrived[name].set()
         return on_sample
 
     def clear(self) -> None:
-        self.arrivals = []
+        for name in self._arrivals:
+            self._arrived[name].clear()
+            self._arrivals[name] = []
 
     def of(self, name: str, since: float = -np.inf, until: float = np.inf) -> list[tuple[float, bytes]]:
-        return [(t, b) for n, t, b in list(self.arrivals) if n == name and since <= t <= until]
+        return [(t, b) for t, b in list(self._arrivals[name]) if since <= t <= until]
 
     def first(self, name: str, timeout_s: float) -> tuple[float, bytes] | None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            found = self.of(name)
-            if found:
-                return found[0]
-            time.sleep(0.01)
-        return None
+        if not self._arrived[name].wait(timeout_s):
+            return None
+        return self._arrivals[name][0]
 
     def close(self) -> None:
         for sub in self._subs:
@@ -173,7 +179,7 @@ def drop_latency(trials: int = 8) -> dict:
     turn), and the monitor's wall-clock period (see the module doc)."""
     dt = bench_cell("fast").section("robot_bridge", BridgeConfig).core.dt
     config = bench_cell("fast", truth_hz=1.0 / dt)
-    latencies, events = [], []
+    latencies, after_contact_lost, events = [], [], []
     with _cell(config, {"truth": "sim_truth", "drop": "event_drop"}) as (running, tap):
         for trial in tqdm(range(trials), desc="drop latency", unit="episode", leave=False):
             task = ("ram", "cpu")[trial % 2]
@@ -182,13 +188,17 @@ def drop_latency(trials: int = 8) -> dict:
             if drop is None:
                 events.append({"task": task, "seed": trial, "drop": None})
                 continue
-            knock_out, held_accel = _knock_out(tap, drop)
+            knock_out, contact_lost, held_accel = _knock_out(tap, drop)
             latency = None if knock_out is None else _r((drop.t - knock_out) * 1e3)
+            after_contact = None if contact_lost is None else _r((drop.t - contact_lost) * 1e3)
             if latency is not None:
                 latencies.append(latency)
+            if after_contact is not None:
+                after_contact_lost.append(after_contact)
             events.append({"task": task, "seed": trial, "reason": drop.reason, "knock_out_to_event_ms": latency,
-                           "held_accel_max": held_accel})
+                           "contact_lost_to_event_ms": after_contact, "held_accel_max": held_accel})
     return {"trials": trials, "knock_out_accel": KNOCK_OUT_ACCEL, "knock_out_to_event_ms": _stats(latencies),
+            "contact_lost_to_event_ms": _stats(after_contact_lost),
             "events": events, "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
 
 
@@ -212,13 +222,14 @@ def _since_reset(messages: list) -> list:
     return messages[start:]
 
 
-def _knock_out(tap: _Tap, drop: DropEvent) -> tuple[float | None, float | None]:
-    """Robot time of the knock-out before ``drop`` (None if not found), and the held part's highest
-    acceleration (m/s^2) in the search window before it (all of the window if none was found)."""
+def _knock_out(tap: _Tap, drop: DropEvent) -> tuple[float | None, float | None, float | None]:
+    """Robot times of the knock-out before ``drop`` and of the pads' last contact with the part after it
+    (the first truth step with ``component_held`` false; None if not found), and the held part's highest
+    acceleration (m/s^2) in the search window before the knock-out (all of the window if none was found)."""
     truths = [m for m in _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")])
               if drop.t - SEARCH_S <= m.t <= drop.t + 1e-9]
     if len(truths) < 3:
-        return None, None
+        return None, None, None
     t = np.array([m.t for m in truths])
     position = np.array([m.component_pose[:3] for m in truths])
     held = np.array([m.flags.get("component_held", False) for m in truths])
@@ -233,7 +244,9 @@ def _knock_out(tap: _Tap, drop: DropEvent) -> tuple[float | None, float | None]:
         k = int(i)
     before = accel[:k][held[:k]]
     found = hard.size > 0 and bool(held[k])
-    return (float(t[k + 1]) if found else None), (_r(before.max()) if before.size else None)
+    lost = np.flatnonzero(~held[k:])
+    contact_lost = float(t[k + 1 + lost[0]]) if found and lost.size else None
+    return (float(t[k + 1]) if found else None), contact_lost, (_r(before.max()) if before.size else None)
 
 
 def _monitor_period() -> dict:
