@@ -88,5 +88,9 @@ def all_examples() -> list[m.Message]:
         m.GroundTruth(t=1.0, seq=1, task="cpu", flags={"lever_unlocked": False}, component_pose=HOME_POSE,
                       pregrasp_pose=HOME_POSE, pregrasp_tolerance_m=0.005, grasp_pose=HOME_POSE),
         m.Perturbation(kind="knock_out", at="placement"),
+        m.CarryFailure(kind="push", phase="descent", at_m=0.03, direction=[0.6, 0.0, 0.8], speed_m_s=0.4,
+                       stroke_m=0.04, force_n=120.0),
+        m.Perturbation(kind="carry_failure", failure=m.CarryFailure(kind="slip", phase="lift", at_m=0.01,
+                                                                     friction_scale=0.1)),
         m.SimReset(task="cpu", split="test", seed=4),
     ]

@@ -11,7 +11,7 @@ import math
 from enum import Enum
 from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 # The paper encodes the stop token in the gripper dimension with a value no gripper command takes.
 STOP_TOKEN = 255.0
@@ -339,6 +339,29 @@ class OperatorVariation(Message):
         return {k: v for k, v in self.model_dump(exclude={"takeover_after_s"}).items() if v is not None}
 
 
+CarryPhase = Literal["lift", "transport", "descent"]
+
+
+class CarryFailure(Message):
+    """A failure of the carry as the world makes one, drawn once per episode
+    (``services/common/carry_failure.py``) and applied by the simulated cell without feedback on the
+    part's state. ``push``: a pusher moving at ``speed_m_s`` relative to the TCP along ``direction``
+    (tool frame) for ``stroke_m``, with at most ``force_n``; ``slip``: the pads' friction scaled by
+    ``friction_scale`` until the gripper next opens. It happens in ``phase`` of the carry at ``at_m``:
+    lift, the TCP's rise above where the drop monitor armed; transport, its horizontal distance from
+    there; descent, its depth below the carry's highest point."""
+
+    SCHEMA = "sim.carry_failure"
+    kind: Literal["push", "slip"]
+    phase: CarryPhase
+    at_m: Annotated[float, Field(ge=0.0, le=1.0, allow_inf_nan=False)]
+    direction: Annotated[list[Finite], Field(min_length=3, max_length=3)] = [0.0, 0.0, 1.0]
+    speed_m_s: Annotated[float, Field(gt=0.0, le=2.0, allow_inf_nan=False)] = 0.5
+    stroke_m: Annotated[float, Field(gt=0.0, le=0.2, allow_inf_nan=False)] = 0.05
+    force_n: Annotated[float, Field(gt=0.0, le=500.0, allow_inf_nan=False)] = 100.0
+    friction_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
+
+
 class EpisodeOptions(Message):
     """What a run request may ask of one episode besides task, mode and seed."""
 
@@ -347,8 +370,10 @@ class EpisodeOptions(Message):
     split: Split | None = None
     # The language instruction (None: the task's default, INSTRUCTIONS).
     instruction: Annotated[str, Field(min_length=1, max_length=300)] | None = None
-    # Simulation only: knock the part out of the fingers in the placement transport.
-    knock_out: Literal["placement"] | None = None
+    # Simulation only: a failure of the carry. "placement": the part pushed out past the fingertips
+    # 10 cm into the transport (the same every time: for tests and latency benchmarks); lift, transport,
+    # descent or any (of the three): a CarryFailure drawn from the episode's seed in that phase.
+    knock_out: Literal["placement", "lift", "transport", "descent", "any"] | None = None
     # Simulation only: the next grasp fails as the part leaves its seat, or every grasp does.
     grasp_failure: Literal["next", "every"] | None = None
     # End the episode at the planner's stop token (approach) or the corrector's (correction): all a
@@ -442,6 +467,7 @@ class EpisodeReport(Message):
     refused_commands: Annotated[int, Field(ge=0)] = 0  # the bridge's refusals during the episode
     refused_by_reason: dict[Annotated[str, Field(max_length=64)], int] = Field(default_factory=dict)
     placement_pose: Pose | None = None  # simulation: the component's pose at the start
+    carry_failure: CarryFailure | None = None  # simulation: the carry's drawn failure, if one was asked for
 
 
 class ControlReply(Message):
@@ -492,10 +518,17 @@ class GroundTruth(Message):
 
 class Perturbation(Message):
     SCHEMA = "sim.perturb"
-    kind: Literal["knock_out", "grasp_failure"]
+    kind: Literal["knock_out", "grasp_failure", "carry_failure"]
     # knock_out: now, or in the placement transport (robot_bridge.knock_out_transport_m after the next
-    # arming of the drop monitor); grasp_failure: the next grasp, or every one
+    # arming of the drop monitor); grasp_failure: the next grasp, or every one; carry_failure: ``failure``
     at: Literal["now", "placement", "every"] = "now"
+    failure: CarryFailure | None = None
+
+    @model_validator(mode="after")
+    def _failure_with_its_kind(self) -> Perturbation:
+        if (self.kind == "carry_failure") != (self.failure is not None):
+            raise ValueError("a carry_failure perturbation carries its failure, and only it does")
+        return self
 
 
 class SimReset(Message):
@@ -512,5 +545,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     StopCommand, DropMonitorCommand, MotionProgress, DropEvent, CommandRejected, SkillInvoke,
     SkillInvokeReply, SkillSelectRequest, SkillSelection, SkillStatus, StopTokenEvent, OperatorVariation,
     EpisodeOptions, ModeAnnouncement, ControlRequest, TimelineEntry,
-    StopError, EpisodeReport, ControlReply, StatusQuery, ServiceStatus, GroundTruth, Perturbation, SimReset,
+    StopError, EpisodeReport, ControlReply, StatusQuery, ServiceStatus, GroundTruth, CarryFailure, Perturbation,
+    SimReset,
 )

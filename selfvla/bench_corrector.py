@@ -1,8 +1,10 @@
 """``selfvla bench corrector``: the corrector on knock-outs, faster to iterate than ``selfvla eval
---knock-out``: the live services on in-process cells (no supervisord), fast pacing, the part knocked
-out of the fingers in the transport (episode option ``knock_out``), the skill resumed after the
-corrector's stop token. The planner is the scripted (privileged) one by default, so the probe measures
-the corrector alone; ``--planner torch`` puts the learned planner in front of it.
+--knock-out``: the live services on in-process cells (no supervisord), fast pacing, a failure of the
+carry drawn from each trial's seed as the evaluation draws it (episode option ``knock_out``: its phase,
+or ``placement`` for the fixed push out of the fingers in the transport), the skill resumed after the
+corrector's stop token. A drawn push or slip may knock nothing out: such a trial is not a drop. The
+planner is the scripted (privileged) one by default, so the probe measures the corrector alone;
+``--planner torch`` puts the learned planner in front of it.
 
 Per trial: whether the drop was seen (a corrector phase), whether the part was recovered (the episode's
 final success after a correction), the time from the drop to the corrector's stop token (its phase in
@@ -43,17 +45,17 @@ def correction_row(seed: int, report: EpisodeReport | None, refusal: str = "") -
 
 def corrector_probe(task: str, trials: int, seed: int, corrector: str = "torch", checkpoint: str | None = None,
                     planner: str = "scripted", planner_checkpoint: str | None = None, hz: int = 10,
-                    split: str = "test", cells: int = 1, progress: bool = True) -> dict:
+                    split: str = "test", cells: int = 1, progress: bool = True, knock_out: str = "any") -> dict:
     checkpoint = checkpoint or f"corrector_{hz}hz"
     cell = probe_cell(corrector, checkpoint, planner, planner_checkpoint or f"planner_{hz}hz", hz)
-    options = EpisodeOptions(split=split, knock_out="placement")
+    options = EpisodeOptions(split=split, knock_out=knock_out)
     rows, statuses, wall = probe_episodes(cell, task, options, trial_seeds(seed, trials), cells, correction_row,
                                           f"corrector {task}", progress)
     dropped = [r for r in rows if r["dropped"]]
     recovered = [r for r in dropped if r["recovered"]]
     extra = [s["services"]["corrector"].get("extra", {}) for s in statuses]
     return {"task": task, "corrector": corrector, "checkpoint": checkpoint if corrector == "torch" else None,
-            "planner": planner, "split": split, "trials": trials, "dropped": len(dropped),
+            "planner": planner, "split": split, "knock_out": knock_out, "trials": trials, "dropped": len(dropped),
             "recovered": len(recovered), "recovery_rate": round(len(recovered) / len(dropped), 3) if dropped else None,
             "time_to_recover_s": percentiles([r["recover_s"] for r in recovered]) or {},
             "corrector_attempts": percentiles([r["corrector_attempts"] for r in dropped]) or {},

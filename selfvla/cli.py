@@ -117,7 +117,8 @@ def _cmd_bench(args) -> int:
         from selfvla.bench_corrector import corrector_probe
 
         result = corrector_probe(args.task, args.trials, args.seed, args.corrector, args.corrector_checkpoint,
-                                 args.planner, hz=args.hz, split=args.split, cells=args.cells)
+                                 args.planner, hz=args.hz, split=args.split, cells=args.cells,
+                                 knock_out=args.knock_out_phase)
     elif args.what == "estop":
         from selfvla.chaos import bench_estop
 
@@ -230,9 +231,10 @@ def _add_data_commands(sub) -> None:
     rec.add_argument("--placements", choices=["paper8", "random"], default="paper8",
                      help="paper8: the 8 fixed placements; random: the training distribution (never test)")
     rec.add_argument("--failure-share", type=float, default=0.2, help="share of episodes with an induced grasp failure")
-    rec.add_argument("--failure-kind", choices=["pickup", "transport", "mixed"], default="pickup",
+    rec.add_argument("--failure-kind", choices=["pickup", "transport", "carry", "mixed"], default="pickup",
                      help="pickup: the grasp fails as the part leaves its seat; transport: the part is knocked out "
-                          "of the fingers in the transport and falls onto the board; mixed: the two in turn")
+                          "of the fingers in the transport and falls onto the board; carry: a failure of the carry "
+                          "drawn as `selfvla eval --knock-out` draws it; mixed: pickup and transport in turn")
     rec.add_argument("--seed", type=int, default=0)
     rec.add_argument("--noise-mm", type=float, default=0.0,
                      help="operator's DART-style execution noise, per-step std (mm), fading near the target")
@@ -290,7 +292,12 @@ def _policy_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stop-offset-mm", type=float, default=0.0,
                    help="scripted planner stops this far from the pre-grasp pose (tolerance studies)")
     p.add_argument("--knock-out", action="store_true",
-                   help="knock the component out of the gripper in the transport (the corrector's recovery)")
+                   help="a failure of the carry in every episode (the corrector's recovery): a push of drawn "
+                        "direction, speed, stroke and force, or a slip in the lift, at a drawn moment, from the "
+                        "episode's seed (services/common/carry_failure.py)")
+    p.add_argument("--knock-out-phase", choices=["any", "lift", "transport", "descent", "placement"], default="any",
+                   help="with --knock-out: the carry's phase of the drawn failure; placement: the fixed push out "
+                        "past the fingertips 10 cm into the transport (tests, latency benchmarks)")
     p.add_argument("--pacing", choices=["fast", "realtime"], default="fast")
     p.add_argument("--timeout", type=float, default=900.0, help="seconds to wait for each report")
     p.add_argument("--config", help="base cell config (default deploy/config/sim.yaml)")
@@ -433,6 +440,9 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--planner", choices=["scripted", "torch"], default="scripted",
                        help="`bench corrector`: the planner in front of it")
     bench.add_argument("--hz", type=int, choices=[10, 30], default=10, help="`bench corrector`: policy rate")
+    bench.add_argument("--knock-out-phase", choices=["any", "lift", "transport", "descent", "placement"],
+                       default="any", help="`bench corrector`: the carry's phase of the drawn failure (placement: "
+                                           "the fixed push out of the fingers in the transport)")
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop` and `bench estop`")
     bench.add_argument("--cells", type=int, default=1,
                        help="`bench policy`, `bench corrector`: in-process cells in parallel")

@@ -85,9 +85,14 @@ def running_cell(args, quiet: bool, index: int = 0) -> Iterator:
         procs.down()
 
 
+def knock_out_phase(args) -> str | None:
+    """The ``knock_out`` episode option of `demo`'s and `eval`'s ``--knock-out [--knock-out-phase P]``."""
+    return (getattr(args, "knock_out_phase", None) or "any") if args.knock_out else None
+
+
 def episode_options(args) -> EpisodeOptions:
     """The supervisor's episode options from `demo`'s and `eval`'s arguments."""
-    return EpisodeOptions(split=args.split, knock_out="placement" if args.knock_out else None)
+    return EpisodeOptions(split=args.split, knock_out=knock_out_phase(args))
 
 
 def run_demo(args) -> int:

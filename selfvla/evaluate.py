@@ -63,6 +63,8 @@ def trial_row(seed: int, report: EpisodeReport | None, refusal: str = "") -> dic
            "refused_commands": report.refused_commands, "refused_by_reason": report.refused_by_reason}
     if report.stop_error is not None:
         row["stop_error"] = report.stop_error.model_dump()
+    if report.carry_failure is not None:
+        row["carry_failure"] = report.carry_failure.model_dump(mode="json")
     return row
 
 
@@ -479,7 +481,7 @@ def start_column(args, task: str, mode: str, out: Path, resume: bool) -> tuple[E
 
 
 def run_eval(args) -> int:
-    from selfvla.demo import running_cell
+    from selfvla.demo import knock_out_phase, running_cell
 
     spec, out = start_column(args, args.task, args.mode, Path(args.out) if args.out else default_out("eval"),
                              args.resume)
@@ -493,7 +495,7 @@ def run_eval(args) -> int:
     wall = time.monotonic() - t0
     result = {"task": args.task, "mode": args.mode, "planner": args.planner, "seed": args.seed, "trials": len(rows),
               **{s: info.aggregated.stages[s].successes for s in STAGES}, "cells": args.cells,
-              "knock_out": bool(args.knock_out), "out": str(out.root),
+              "knock_out": knock_out_phase(args), "out": str(out.root),
               "mean_success_time_s": info.aggregated.mean_success_time_s, "categories": info.aggregated.categories,
               "wall_s": round(wall, 1), "episodes": rows,
               "episodes_per_minute": round(len(rows) / (wall / 60.0), 2) if wall > 0 else None}
@@ -504,7 +506,7 @@ def run_eval(args) -> int:
         marks = " ".join("x" if r[s] else "." for s in STAGES)
         print(f"  {r['index']:>3} seed {r['seed']:>10}  {marks}  {r.get('category') or '':<22} {r['ended_because']}")
     n = result["trials"]
-    knocked = ", knocked out in the transport" if args.knock_out else ""
+    knocked = f", carry failures drawn in {knock_out_phase(args)}" if knock_out_phase(args) else ""
     print(f"{args.task} {args.mode} ({args.planner}{knocked}): "
           + ", ".join(f"{s} {result[s]}/{n} {list(info.aggregated.stages[s].wilson95)}" for s in STAGES))
     print(f"mean time of the successes: {info.aggregated.mean_success_time_s} s; {args.cells} cell(s): "

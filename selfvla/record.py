@@ -32,7 +32,7 @@ from vla.data.errors import DataError
 from vla.data.recorder import BusRecorder, assemble_episode, episode_report
 
 _RUN_FILE = "recording.json"
-FailureKind = Literal["pickup", "transport", "mixed"]
+FailureKind = Literal["pickup", "transport", "carry", "mixed"]
 
 
 class RecordConfig(Frozen):
@@ -50,7 +50,8 @@ class RecordConfig(Frozen):
     kick_probability: float = 0.0
     # Where an episode's induced failure strikes: "pickup" (the skill's grasp fails as the component
     # leaves its seat), "transport" (knocked out of the fingers in the transport, onto the board),
-    # "mixed" (the two in turn).
+    # "carry" (a failure of the carry drawn as ``selfvla eval --knock-out`` draws it, from the episode's
+    # seed: services/common/carry_failure.py), "mixed" (pickup and transport in turn).
     failure_kind: FailureKind = "pickup"
     # End the episode at the planner's stop token ("approach": all a planner dataset needs), at the
     # corrector's ("correction"), or record it all ("end").
@@ -78,7 +79,7 @@ def fails(index: int, share: float) -> bool:
     return int((index + 1) * share) > int(index * share)
 
 
-def failure_kind_of(kind: FailureKind, index: int, share: float) -> Literal["pickup", "transport"]:
+def failure_kind_of(kind: FailureKind, index: int, share: float) -> Literal["pickup", "transport", "carry"]:
     """Episode ``index``'s failure kind: "mixed" takes pickup and transport in turn over the failing
     episodes (counted as ``fails`` spreads them, so a share of 0.5 still mixes)."""
     if kind == "mixed":
@@ -110,7 +111,7 @@ class EpisodePlan(Frozen):
     placement_seed: int  # the sim reset's seed
     split: Literal["paper8", "train"]
     grasp_failure: bool
-    failure_kind: Literal["pickup", "transport"] | None
+    failure_kind: Literal["pickup", "transport", "carry"] | None
     options: EpisodeOptions
 
 
@@ -122,7 +123,8 @@ def plan_episode(config: RecordConfig, index: int, placements: str, failure_shar
     options = EpisodeOptions(
         split=split, operator=operator_variation(config, s),
         stop_after=None if config.stop_after == "end" else config.stop_after,
-        grasp_failure="next" if kind == "pickup" else None, knock_out="placement" if kind == "transport" else None)
+        grasp_failure="next" if kind == "pickup" else None,
+        knock_out={"transport": "placement", "carry": "any"}.get(kind or ""))
     return EpisodePlan(index=index, seed=s, placement_seed=index if split == "paper8" else s, split=split,
                        grasp_failure=failing, failure_kind=kind, options=options)
 

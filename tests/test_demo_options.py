@@ -25,11 +25,16 @@ def test_options_of_the_other_backend_are_refused():
 
 
 @pytest.mark.parametrize("command", ["demo", "eval"])
-def test_a_knock_out_in_the_transport_is_an_episode_option_of_demo_and_eval(command):
+def test_a_carry_failure_is_an_episode_option_of_demo_and_eval(command):
     from selfvla.demo import episode_options
 
     extra = ["--task", "cpu"] if command == "eval" else []
     plain = episode_options(build_parser().parse_args([command, *extra]))
     knocked = episode_options(build_parser().parse_args([command, *extra, "--knock-out"]))
-    assert plain.knock_out is None and knocked.knock_out == "placement"
+    descent = episode_options(build_parser().parse_args([command, *extra, "--knock-out", "--knock-out-phase",
+                                                         "descent"]))
+    fixed = episode_options(build_parser().parse_args([command, *extra, "--knock-out", "--knock-out-phase",
+                                                       "placement"]))
+    assert plain.knock_out is None and knocked.knock_out == "any"  # drawn, in any phase of the carry
+    assert descent.knock_out == "descent" and fixed.knock_out == "placement"
     assert plain.split == knocked.split == "test"  # the held-out placements unless --split says otherwise

@@ -25,6 +25,7 @@ from schemas import codec
 from schemas.errors import ConfigError
 from schemas.messages import (
     POLICY_ROLES,
+    CarryFailure,
     CommandRejected,
     ControlReply,
     DropMonitorCommand,
@@ -51,7 +52,7 @@ from services.robot_bridge.cameras import (
 )
 from services.robot_bridge.core import BridgeCore, CommandRefused, CoreConfig, StepOutput
 from services.robot_bridge.motion import MotionLimits
-from services.robot_bridge.sim.knockout import TransportKnockOut
+from services.robot_bridge.sim.knockout import CarryFailureTrigger, TransportKnockOut
 from services.robot_bridge.sim.observation import CameraConfig, camera_image, truth_message
 from services.robot_bridge.ur.arm import UrConfig
 
@@ -131,6 +132,8 @@ class BridgeService(Service):
         self._next_truth_t = 0.0
         self._truth_seq = 0
         self._transport_knockout = TransportKnockOut(self.config.knock_out_transport_m)
+        self._carry_failure = CarryFailureTrigger()
+        self.carry_failures = 0  # drawn carry failures applied (simulation)
         self._held: list[tuple[float, str, Any, Any]] = []  # (wall deadline, key, command, apply)
         k = self.keys
         # Mode first: each loop turn drains channels in this order, so a command is judged against
@@ -263,7 +266,9 @@ class BridgeService(Service):
                   mode=self.core.authority.mode, epoch=self.core.authority.epoch)
 
     def _on_perturb(self, _key: str, p: Perturbation) -> None:
-        if p.kind == "grasp_failure":
+        if p.kind == "carry_failure":
+            self._carry_failure.schedule(p.failure)  # in the carry after the next arming of the drop monitor
+        elif p.kind == "grasp_failure":
             self.sim.induce_grasp_failure(every=p.at == "every")
         elif p.at == "now":
             self.sim.knock_out()
@@ -277,6 +282,8 @@ class BridgeService(Service):
         self.sim.rendered(wait=True)  # frames still rendering show the old episode: never published
         self._awaiting_obs, self._policy_rest_until, self._policy_chunk_end = None, 0.0, 0.0
         reset_sim(self.sim, request.task, request.split, request.seed)
+        self._transport_knockout.pending = False  # a failure asked for the last episode is not this one's
+        self._carry_failure.schedule(None)
         self.core.reset_robot()
         self._realign_clock()
         # The reset restarted the simulation clock: the new placement's truth goes out now, not when
@@ -420,8 +427,20 @@ class BridgeService(Service):
         knockout = self._transport_knockout
         if knockout.pending and knockout.due(self.core.monitor.armed, sim.tcp_pose()[:3]):
             sim.knock_out()
+        if self._carry_failure.pending:
+            failure = self._carry_failure.due(self.core.monitor.armed, sim.tcp_pose()[:3])
+            if failure is not None:
+                self._apply_carry_failure(failure)
         if sim.time + 1e-9 >= self._next_truth_t:
             self._publish_truth()
+
+    def _apply_carry_failure(self, f: CarryFailure) -> None:
+        if f.kind == "slip":
+            self.sim.loosen_grip(f.friction_scale)
+        else:
+            self.sim.push(f.direction, f.speed_m_s, f.stroke_m, f.force_n)
+        self.carry_failures += 1
+        log_event(self.log, logging.INFO, "carry failure", kind=f.kind, phase=f.phase, t=round(self.sim.time, 3))
 
     def _publish_truth(self) -> None:
         self._next_truth_t = self.sim.time + 1.0 / self.config.truth_hz
@@ -442,6 +461,7 @@ class BridgeService(Service):
                 "drop_monitor_armed": c.monitor.armed,
                 "released_while_armed": c.released_while_armed, "gripper_timeouts": c.gripper_timeouts,
                 "obs_seq": self._obs_seq, "obs_skipped": self.obs_skipped, "fault": c.fault,
+                "carry_failures": self.carry_failures,
                 **({"ur": self.ur.status(),
                     "cameras": {n: dataclasses.asdict(cam.stats()) for n, cam in self.cameras.items()}}
                    if self.ur is not None else {})}

@@ -25,6 +25,7 @@ import numpy as np
 from geometry import pose as P
 from schemas.messages import (
     CORRECTABLE_FAILURES,
+    CarryFailure,
     CommandRejected,
     EpisodeReport,
     FailureCategory,
@@ -153,7 +154,8 @@ class RefusalCount:
 
 
 def build_report(episode: Episode, truth: TruthLog, planner: str, corrector: str,
-                 now: float | None = None, refused_by_reason: Mapping[str, int] | None = None) -> EpisodeReport:
+                 now: float | None = None, refused_by_reason: Mapping[str, int] | None = None,
+                 carry_failure: CarryFailure | None = None) -> EpisodeReport:
     """The episode's report; ``now`` (bridge clock) gives the duration of an unfinished episode;
     ``refused_by_reason``: the bridge's refusals of motion commands during the episode."""
     end = episode.t_end if episode.t_end is not None else (now if now is not None else episode.t_start)
@@ -170,7 +172,8 @@ def build_report(episode: Episode, truth: TruthLog, planner: str, corrector: str
         stop_error=truth.stop_error,
         category=None if success else failure_category(episode, truth, sum(refused.values())),
         time_to_release_s=None if released is None else max(0.0, released - episode.t_start),
-        refused_commands=sum(refused.values()), refused_by_reason=refused, placement_pose=truth.first_pose)
+        refused_commands=sum(refused.values()), refused_by_reason=refused, placement_pose=truth.first_pose,
+        carry_failure=carry_failure)
 
 
 # A failed episode that ran out of time with at least this many commands refused failed on them.

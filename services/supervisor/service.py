@@ -16,6 +16,7 @@ from schemas import codec
 from schemas.errors import DecodeError
 from schemas.keys import SERVICES
 from schemas.messages import (
+    CarryFailure,
     CommandRejected,
     ControlReply,
     ControlRequest,
@@ -36,6 +37,7 @@ from schemas.messages import (
     StopCommand,
     StopTokenEvent,
 )
+from services.common.carry_failure import draw_carry_failure
 from services.common.config import CellConfig, Frozen
 from services.common.service import Service
 from services.supervisor import persist
@@ -117,6 +119,7 @@ class SupervisorService(Service):
             corrector_time_limit_s=self.config.corrector_time_limit_s,
             max_corrector_attempts=self.config.max_corrector_attempts))
         self.truth_log = TruthLog()
+        self.carry_failure: CarryFailure | None = None  # the running episode's drawn failure (simulation)
         self.refusals = RefusalCount()
         self.truth: GroundTruth | None = None
         self.state: RobotState | None = None
@@ -190,6 +193,7 @@ class SupervisorService(Service):
         if self.state is not None and self.state.fault:
             return self._reply(False, f"the robot reports a fault: {self.state.fault} (clear it on the teach pendant, "
                                "then selfvla-ctl reset)")
+        self.carry_failure = None
         if self.cell.profile == "sim" and not self._reset_simulation(request):
             return self._reply(False, f"simulation reset failed: {self.counters.last_error}")
         options = request.options
@@ -211,8 +215,11 @@ class SupervisorService(Service):
             self.counters.last_error = reply.message if reply is not None else self.counters.last_error
             return False
         self.truth = self.state = None  # both belong to the old clock: the reset restarted it at zero
-        if options.knock_out:
+        if options.knock_out == "placement":
             self.publish(self.keys.sim_perturb, Perturbation(kind="knock_out", at=options.knock_out))
+        elif options.knock_out:
+            self.carry_failure = draw_carry_failure(request.seed or 0, options.knock_out)
+            self.publish(self.keys.sim_perturb, Perturbation(kind="carry_failure", failure=self.carry_failure))
         if options.grasp_failure:
             # "every": each regrasp fails too, an episode the corrector cannot recover
             at = "every" if options.grasp_failure == "every" else "now"
@@ -291,7 +298,8 @@ class SupervisorService(Service):
 
     def _finish(self) -> None:
         report = build_report(self.machine.episode, self.truth_log, self.config.planner_backend,
-                              self.config.corrector_backend, now=self.now, refused_by_reason=self.refusals.by_reason())
+                              self.config.corrector_backend, now=self.now, refused_by_reason=self.refusals.by_reason(),
+                              carry_failure=self.carry_failure)
         self.last_report = report
         if self.state_path is not None:
             with open(self.state_path.with_name("episodes.jsonl"), "a") as journal:

@@ -4,7 +4,7 @@ from selfvla.bench_corrector import corrector_probe
 
 
 def test_the_probe_knocks_the_part_out_and_reports_the_scripted_correctors_recovery():
-    result = corrector_probe("ram", trials=1, seed=3, corrector="scripted", progress=False)
+    result = corrector_probe("ram", trials=1, seed=3, corrector="scripted", progress=False, knock_out="placement")
     (row,) = result["episodes"]
     assert row["dropped"] and result["dropped"] == 1  # the knock-out was seen: a corrector phase
     assert row["recovered"] and row["final_success"] and result["recovered"] == 1  # the privileged operator

@@ -64,6 +64,7 @@ _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke
 INDUCED_FAILURE_FORCE_SCALE = 2.5  # of knock_out_force: the poker's force limit for an induced grasp failure
 FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp failure pushes it out
 MAX_FAILURE_PUSHES = 3  # pushes of one induced failure, each FAILURE_LIFT higher, while the part stays held
+_SLIP_PRIORITY = 10  # added to the pads' contact priority during a slip: theirs is the contact's friction
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
 
 
@@ -72,6 +73,8 @@ class _Push:
     body: int
     force: np.ndarray  # (3,) N, base frame: the largest push
     until: float  # sim time
+    speed: float  # m/s relative to the TCP: the pusher's
+    ends_out_of_fingers: bool = True  # the fixed knock-out's poke stops once the part is out; a drawn push does not
     applied: float = 0.0  # N along the push direction, last step
     free_steps: int = 0  # consecutive steps without a pad touching the part
 
@@ -106,6 +109,9 @@ class SimCell:
         self._placement: Placement | None = None
         self._gripper_cmd = 0.0
         self._pushes: list[_Push] = []
+        self._pad_geoms = np.array(sorted(self._left_pads | self._right_pads))
+        self._pad_friction = self.model.geom_friction[self._pad_geoms].copy()  # as built: a slip scales it
+        self._pad_priority = self.model.geom_priority[self._pad_geoms].copy()
         self._fail_next_grasp = False  # armed by induce_grasp_failure(), fires at the next close
         self._fail_every_grasp = False  # induce_grasp_failure(every=True): every close fails
         self._failure_pending = False  # the close happened: push the component out once it leaves its seat
@@ -143,6 +149,7 @@ class SimCell:
         self._arm.set_state(self.data, self.home_q)
         self._arm.hold(self.home_q)
         self._pushes.clear()
+        self._restore_grip()
         self._free_grasp = None
         self._fail_next_grasp = False
         self._fail_every_grasp = False
@@ -227,6 +234,8 @@ class SimCell:
             self._failure_pending, self._failure_pushes = True, 0
             self._failure_close_z = self._component_z()
             self._failure_from_seat = not self._task.out_of_seat(self.data)
+        if command < self._gripper_cmd:
+            self._restore_grip()  # opening: a slip's lost grip ends with the grip
         self._gripper_cmd = command
         self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
         self.gripper_echo.request(command, float(np.interp(command, *self._free_gaps)))
@@ -407,7 +416,32 @@ class SimCell:
         duration = self.config.knock_out_duration if duration_s is None else duration_s
         approach = self.data.site_xmat[self._tcp].reshape(3, 3)[:, 2]
         body = self.model.body(self._task.component_body).id
-        self._pushes.append(_Push(body=body, force=force * approach, until=self.time + duration))
+        self._pushes.append(_Push(body=body, force=force * approach, until=self.time + duration,
+                                  speed=self.config.knock_out_max_speed))
+
+    def push(self, direction_tool, speed_m_s: float, stroke_m: float, force_n: float) -> None:
+        """A drawn push on the component: a pusher moving at ``speed_m_s`` relative to the TCP along
+        ``direction_tool`` (tool frame) for ``stroke_m`` of its travel, with at most ``force_n``. It does
+        not stop when the part leaves the fingers, nor push harder when it stays."""
+        d = np.asarray(direction_tool, dtype=float)
+        d = self.data.site_xmat[self._tcp].reshape(3, 3) @ (d / max(float(np.linalg.norm(d)), 1e-12))
+        body = self.model.body(self._task.component_body).id
+        self._pushes.append(_Push(body=body, force=force_n * d, until=self.time + stroke_m / speed_m_s,
+                                  speed=speed_m_s, ends_out_of_fingers=False))
+
+    def loosen_grip(self, friction_scale: float) -> None:
+        """A loss of grip: the sliding friction between the pads and the component scaled by
+        ``friction_scale`` until the gripper next opens (or the cell resets). A contact takes the larger
+        of its two geoms' friction, so the pads get priority over the part while it lasts."""
+        m = self.model
+        part = np.flatnonzero(m.geom_bodyid == m.body(self._task.component_body).id)
+        grip = max(float(m.geom_friction[part, 0].max(initial=0.0)), float(self._pad_friction[:, 0].max()))
+        m.geom_friction[self._pad_geoms, 0] = friction_scale * grip
+        m.geom_priority[self._pad_geoms] = self._pad_priority + _SLIP_PRIORITY
+
+    def _restore_grip(self) -> None:
+        self.model.geom_friction[self._pad_geoms] = self._pad_friction
+        self.model.geom_priority[self._pad_geoms] = self._pad_priority
 
     def induce_grasp_failure(self, every: bool = False) -> None:
         """The next grasp (``every``: each grasp until reset) fails: once the component leaves its seat
@@ -458,14 +492,14 @@ class SimCell:
             p
             for p in self._pushes
             if p.until > self.time
-            and np.linalg.norm(self.data.xpos[p.body] - tcp) < release
-            and p.free_steps < _POKE_FREE_STEPS
+            and (not p.ends_out_of_fingers
+                 or (np.linalg.norm(self.data.xpos[p.body] - tcp) < release and p.free_steps < _POKE_FREE_STEPS))
         ]
         for push in self._pushes:
             xfrc[push.body, :3] += self._poke(push)
 
     def _poke(self, push: _Push) -> np.ndarray:
-        """A poker with a force limit that moves the part at ``knock_out_max_speed`` relative to the TCP,
+        """A poker with a force limit that moves the part at the push's speed relative to the TCP,
         like a rod driven at that speed: it pushes with the force (at most the limit) that brings the
         part's speed after this step to the poker's speed, and with none once the part is faster (a
         poker cannot pull). The force is found implicitly: the constrained dynamics of this step
@@ -474,7 +508,7 @@ class SimCell:
         per second through the board) but just what keeps it at the poker's speed."""
         limit = float(np.linalg.norm(push.force))
         direction = push.force / max(limit, 1e-12)
-        target = self.config.knock_out_max_speed
+        target = push.speed
         xfrc = self.data.xfrc_applied[push.body, :3]
         base = xfrc.copy()  # other pushes on the same body, this step
         relative = None
