@@ -32,9 +32,13 @@ def probe_cell(corrector: str, checkpoint: str, planner: str, planner_checkpoint
         "supervisor": {"planner_backend": planner, "corrector_backend": corrector}}})
 
 
-def correction_row(seed: int, report: EpisodeReport | None, refusal: str = "") -> dict:
-    """One knock-out trial: the evaluation's row, plus what the corrector did."""
+def correction_row(seed: int, report: EpisodeReport | None, refusal: str = "", status: dict | None = None) -> dict:
+    """One knock-out trial: the evaluation's row, plus what the corrector did (``status``: the cell's,
+    after the episode: whether the corrector gave up, and why)."""
     row = trial_row(seed, report, refusal)
+    corrector = ((status or {}).get("services", {}).get("corrector") or {}).get("extra") or {}
+    same = report is not None and corrector.get("episode") == report.episode_id
+    row["gave_up"] = (corrector.get("episode_gave_up") or "") if same else ""
     phases = [] if report is None else [e for e in report.timeline if e.mode is Mode.CORRECTOR]
     row["dropped"] = bool(phases)
     row["recovered"] = bool(phases) and bool(row["final_success"])
@@ -50,16 +54,37 @@ def corrector_probe(task: str, trials: int, seed: int, corrector: str = "torch",
     cell = probe_cell(corrector, checkpoint, planner, planner_checkpoint or f"planner_{hz}hz", hz)
     options = EpisodeOptions(split=split, knock_out=knock_out)
     rows, statuses, wall = probe_episodes(cell, task, options, trial_seeds(seed, trials), cells, correction_row,
-                                          f"corrector {task}", progress)
+                                          f"corrector {task}", progress, row_status=True)
     dropped = [r for r in rows if r["dropped"]]
     recovered = [r for r in dropped if r["recovered"]]
+    gave_up = [r for r in dropped if r["gave_up"] and not r["recovered"]]
     extra = [s["services"]["corrector"].get("extra", {}) for s in statuses]
     return {"task": task, "corrector": corrector, "checkpoint": checkpoint if corrector == "torch" else None,
             "planner": planner, "split": split, "knock_out": knock_out, "trials": trials, "dropped": len(dropped),
             "recovered": len(recovered), "recovery_rate": round(len(recovered) / len(dropped), 3) if dropped else None,
+            "gave_up": len(gave_up), "recovery_rate_not_given_up": _rate(len(recovered), len(dropped) - len(gave_up)),
+            "by_failure": by_failure(rows),
             "time_to_recover_s": percentiles([r["recover_s"] for r in recovered]) or {},
             "corrector_attempts": percentiles([r["corrector_attempts"] for r in dropped]) or {},
             "categories": sorted({r["category"] for r in rows if r["category"]}),
             "inference_ms": [e.get("inference_ms") for e in extra],
             "workspace_clipped_steps": sum(e.get("workspace_clipped_steps", 0) for e in extra),
             "wall_s": round(wall, 1), "episodes": rows}
+
+
+def by_failure(rows: list[dict]) -> dict[str, dict[str, int]]:
+    """Trials, drops and recoveries by the drawn failure's phase and kind (e.g. ``lift slip``)."""
+    out: dict[str, dict[str, int]] = {}
+    for r in rows:
+        f = r.get("carry_failure")
+        name = f"{f['phase']} {f['kind']}" if f else "fixed"
+        n = out.setdefault(name, {"trials": 0, "dropped": 0, "recovered": 0, "gave_up": 0})
+        n["trials"] += 1
+        n["dropped"] += int(r["dropped"])
+        n["recovered"] += int(r["recovered"])
+        n["gave_up"] += int(bool(r["dropped"] and r["gave_up"] and not r["recovered"]))
+    return dict(sorted(out.items()))
+
+
+def _rate(k: int, n: int) -> float | None:
+    return round(k / n, 3) if n > 0 else None

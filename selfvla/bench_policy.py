@@ -48,15 +48,17 @@ def probe_cell(checkpoint: str, stop_probability: float = 0.5, execute_steps: in
 
 
 def probe_episodes(cell, task: str, options: EpisodeOptions, seeds: list[int], cells: int, make_row,
-                   desc: str, progress: bool = True) -> tuple[list[dict], list[dict], float]:
+                   desc: str, progress: bool = True, row_status: bool = False) -> tuple[list[dict], list[dict], float]:
     """SELF-VLA episodes of ``task`` on ``cells`` in-process cells of ``cell``, one per placement seed:
-    their rows (``make_row(seed, report, refusal)``, in seed order), each cell's status when it is done,
-    and the wall time."""
+    their rows (``make_row(seed, report, refusal)``, in seed order; ``row_status``: with ``status=`` the
+    cell's status right after the episode), each cell's status when it is done, and the wall time."""
     statuses: list[dict] = []
 
     def run(session, running_cell, placement_seed):
-        return make_row(placement_seed, *run_episode(session, running_cell, task, "selfvla", placement_seed,
-                                                     options, 900.0))
+        outcome = run_episode(session, running_cell, task, "selfvla", placement_seed, options, 900.0)
+        if row_status:
+            return make_row(placement_seed, *outcome, status=cell_status(session, running_cell))
+        return make_row(placement_seed, *outcome)
 
     @contextlib.contextmanager
     def open_cell(_index: int):

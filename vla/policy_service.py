@@ -141,6 +141,7 @@ class PolicyService(Service):
         self._infer_ms: deque[float] = deque(maxlen=2000)  # the latest inferences, observation in to decision out
         self._episode_infer_ms: list[float] = []  # this episode's (the evaluation's per-episode latency)
         self._episode_id = ""
+        self._episode_gave_up = ""  # why the backend gave up in this episode ("" if it did not)
         self.subscribe(self.keys.supervisor_mode, ModeAnnouncement, handler=self._on_mode)
         if self.backend.needs_truth:
             self.subscribe(self.keys.sim_truth, GroundTruth, handler=self._on_truth, capacity=4)
@@ -154,7 +155,7 @@ class PolicyService(Service):
             return
         self.mode = mode
         if mode.episode_id != self._episode_id:
-            self._episode_id, self._episode_infer_ms = mode.episode_id, []
+            self._episode_id, self._episode_infer_ms, self._episode_gave_up = mode.episode_id, [], ""
         if self.in_control:
             self._vary_operator(mode)
             e2e = mode.mode is Mode.E2E and self._e2e_runner is not None
@@ -210,6 +211,8 @@ class PolicyService(Service):
                 steps=decision.steps.tolist()))
             self.chunks_sent += 1
         if decision.stop:
+            # a backend that stops because it judges the task hopeless says why (the scripted operator)
+            self._episode_gave_up = getattr(self.runner.backend, "gave_up", "") or self._episode_gave_up
             self.publish(self.keys.policy_stop(self.role), StopTokenEvent(
                 source=self.role, epoch=epoch, obs_seq=obs.seq, gripper_value=decision.stop_value, t=obs.t,
                 policy=policy))
@@ -221,4 +224,5 @@ class PolicyService(Service):
                 "workspace_clipped_steps": self.runner.workspace_clipped_steps,
                 "stopped": self.runner.stopped,
                 "mode": self.mode.mode.value if self.mode else None, "inference_ms": percentiles(self._infer_ms),
-                "episode": self._episode_id, "episode_inference_ms": percentiles(self._episode_infer_ms)}
+                "episode": self._episode_id, "episode_inference_ms": percentiles(self._episode_infer_ms),
+                "episode_gave_up": self._episode_gave_up}

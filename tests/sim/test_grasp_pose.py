@@ -9,6 +9,7 @@ import pytest
 from geometry import pose as P
 from services.robot_bridge.sim import frames
 from services.robot_bridge.sim import placements as PL
+from services.robot_bridge.sim.cell import REGRASP_OPEN_MARGIN
 from services.robot_bridge.sim.scene import fingertip_below_tcp
 from services.robot_bridge.sim.tasks.grasp import TIP_CLEARANCE, free_grasp_candidates, free_grasp_pose
 
@@ -78,6 +79,26 @@ def test_dropped_cpu_grasp_pose_is_at_its_centre(cell):
         assert not cell._fingers_clear(centre, 0.04, body)
     assert tool[2, 2] == pytest.approx(-1.0)
     assert pose[2] - fingertip_below_tcp(0.04) > comp[2] - 0.003  # closed tips above the plate's bottom
+    plan = cell.grasp_plan()  # the regrasp opens only the margin wider than the plate, and it is clear
+    assert plan.clear and plan.open_width_m == pytest.approx(0.04 + REGRASP_OPEN_MARGIN)
+    assert np.allclose(plan.pose, pose)
+
+
+def test_a_part_out_of_the_arms_reach_has_no_clear_grasp(cell):
+    cell.reset("cpu", PL.paper8()[0])
+    in_seat = cell.grasp_plan()
+    assert in_seat.clear and in_seat.open_width_m is None  # the reference pick, fully open
+    body = cell.model.body(cell.task.component_body)
+    joint = cell.model.joint(body.jntadr[0])
+    assert joint.type == mujoco.mjtJoint.mjJNT_FREE
+    # lying on the table's far corner, 1.1 m from the base: beyond a UR5e's reach with the gripper down
+    qpos = cell.data.qpos[joint.qposadr[0]:joint.qposadr[0] + 7]
+    qpos[:3] = [0.70, -0.90, 0.01]
+    qpos[3:] = [1.0, 0.0, 0.0, 0.0]
+    mujoco.mj_forward(cell.model, cell.data)
+    cell.step(500)
+    assert cell.truth()["component_out_of_seat"]
+    assert not cell.grasp_plan().clear
 
 
 def test_tilted_plate_is_grasped_with_the_tool_along_its_up_axis_first():

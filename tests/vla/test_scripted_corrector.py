@@ -8,9 +8,9 @@ from schemas.messages import STOP_TOKEN, GroundTruth, Observation
 from vla.backends.scripted import ScriptedConfig, ScriptedCorrector
 
 
-def _truth(seq: int, t: float, grasp: list[float]) -> GroundTruth:
+def _truth(seq: int, t: float, grasp: list[float], **plan) -> GroundTruth:
     return GroundTruth(t=t, seq=seq, task="ram", flags={"component_held": False}, component_pose=grasp,
-                       pregrasp_pose=grasp, pregrasp_tolerance_m=0.003, grasp_pose=grasp)
+                       pregrasp_pose=grasp, pregrasp_tolerance_m=0.003, grasp_pose=grasp, **plan)
 
 
 def _at(t: float, tcp: np.ndarray) -> Observation:
@@ -18,13 +18,16 @@ def _at(t: float, tcp: np.ndarray) -> Observation:
     return obs.model_copy(update={"t": t, "state": obs.state.model_copy(update={"tcp_pose": tcp.tolist()})})
 
 
-def _run(corrector: ScriptedCorrector, tcp_of, grasp: list[float], seconds: float, dt: float = 0.1):
+def _run(corrector: ScriptedCorrector, tcp_of, grasp: list[float], seconds: float, dt: float = 0.1,
+         width_of=None, **plan):
     """Feed the corrector a resting part and observations for ``seconds``; its chunks, stages, regrasps."""
     out = []
     for i in range(int(seconds / dt)):
         t = i * dt
-        corrector.observe_truth(_truth(i + 1, t, grasp))
+        corrector.observe_truth(_truth(i + 1, t, grasp, **plan))
         obs = _at(t, tcp_of(t))
+        if width_of is not None:
+            obs = obs.model_copy(update={"state": obs.state.model_copy(update={"gripper_width": width_of(t)})})
         out.append((corrector.infer(obs), corrector.stage, corrector._regrasps))
     return out
 
@@ -63,3 +66,29 @@ def test_a_descent_that_keeps_moving_is_not_a_stall():
     steps = _run(corrector, slow_descent, list(grasp), seconds=20.0)
     assert all(stage in ("open", "descend") for _, stage, _ in steps)
     assert steps[-1][1] == "descend" and steps[-1][2] == 0
+
+
+def test_it_opens_only_as_wide_as_the_regrasp_needs():
+    config = ScriptedConfig()
+    grasp = np.asarray(examples.HOME_POSE) - np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
+    via = grasp + np.array([0.0, 0.0, config.via_height, 0.0, 0.0, 0.0])
+    corrector = ScriptedCorrector(config)
+    corrector.reset("ram", "")
+    # a 30 mm opening asked for; the hand reports 30 mm (narrower than the full-open threshold)
+    steps = _run(corrector, lambda t: via, list(grasp), seconds=2.0, width_of=lambda t: 0.030,
+                 grasp_open_width_m=0.030)
+    command = 1.0 - 0.030 / config.gripper_stroke_m
+    assert all(np.allclose(chunk[:, 6], command) for chunk, _, _ in steps)
+    assert "descend" in [stage for _, stage, _ in steps]  # 30 mm is open enough for this regrasp
+
+
+def test_a_part_no_grasp_reaches_clear_is_given_up_at_once_and_said_so():
+    config = ScriptedConfig()
+    grasp = np.asarray(examples.HOME_POSE) - np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
+    corrector = ScriptedCorrector(config)
+    corrector.reset("ram", "")
+    steps = _run(corrector, lambda t: np.asarray(examples.HOME_POSE), list(grasp), seconds=1.0, grasp_clear=False)
+    stops = [i for i, (chunk, _, _) in enumerate(steps) if np.any(chunk[:, 6] == STOP_TOKEN)]
+    # at the first inference that knows the part at rest (rest_samples still truth samples): no descent
+    assert stops and stops[0] == config.rest_samples
+    assert "no grasp" in corrector.gave_up and {stage for _, stage, _ in steps[:stops[0] + 1]} == {"open"}

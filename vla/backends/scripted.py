@@ -77,9 +77,13 @@ class ScriptedConfig(Frozen):
     rest_angular_speed: float = 0.05
     rest_samples: int = 2
     relatch_distance: float = 0.002
-    # Open enough to descend over the component (m); closed below empty_width (m) holds nothing.
+    # Open enough to descend over the component (m) when the truth gives no regrasp opening (else that
+    # opening, to within open_tolerance); closed below empty_width (m) holds nothing. The 2F-85's
+    # position command: gap = gripper_stroke_m * (1 - command).
     open_width: float = 0.06
+    open_tolerance: float = 0.004
     empty_width: float = 0.002
+    gripper_stroke_m: float = 0.085
     # Missed regrasps retried from 'open' before the stop token is emitted regardless.
     max_regrasps: int = 2
     # A move toward the above/grasp/lift pose that came no closer by stall_progress_m (m) within
@@ -172,7 +176,10 @@ class ScriptedCorrector:
     rest), ``descend`` (back to ``open`` if the component moves meanwhile), ``close`` (until the
     fingers stopped moving), ``lift``, then a grasp check: holding it, the stop token; missed, or a
     move blocked on the way, a regrasp from ``open`` (at most ``max_regrasps``, then the stop token all
-    the same, so the skill's own checks and the supervisor's retry limit decide)."""
+    the same, so the skill's own checks and the supervisor's retry limit decide). It opens only as wide
+    as the regrasp needs (the truth's opening: the fingers stay clear of what lies beside the part), and
+    gives up at once, with the stop token, on a part at rest that no grasp it can reach holds clear of
+    everything else (``gave_up`` says why)."""
 
     name = "scripted"
     needs_truth = True
@@ -185,6 +192,8 @@ class ScriptedCorrector:
     def reset(self, task: str, instruction: str) -> None:
         self._stage, self._hold, self._grasp = "open", 0, None
         self._regrasps = 0
+        self._open_command = 0.0
+        self.gave_up = ""
         self._check = 0  # inferences waited at the top for the gripper to report the object
         self._last_width: float | None = None
         self._previous: GroundTruth | None = None  # the truth sample before self.truth
@@ -240,19 +249,30 @@ class ScriptedCorrector:
         up[2] += height
         return up
 
+    def _opening(self) -> tuple[float, float]:
+        """(gripper command, width at which the hand counts as open) for the regrasp."""
+        c, width = self.config, self.truth.grasp_open_width_m
+        if width is None:
+            return 0.0, c.open_width
+        return float(np.clip(1.0 - width / c.gripper_stroke_m, 0.0, 1.0)), min(c.open_width, width - c.open_tolerance)
+
     def _open(self, tcp, obs):
         c = self.config
         grasp = np.asarray(self.truth.grasp_pose)  # where the component lies now (it may still move)
         via = self._above(grasp, c.via_height)
-        if self.component_at_rest and obs.state.gripper_width > c.open_width and error(tcp, via)[0] < 0.004:
-            self._grasp = grasp  # latched only once it lies still
+        command, opened = self._opening()
+        if self.component_at_rest and not self.truth.grasp_clear:
+            self.gave_up = "no grasp it reaches holds the part clear of everything else where it lies"
+            return self._stop()
+        if self.component_at_rest and obs.state.gripper_width > opened and error(tcp, via)[0] < 0.004:
+            self._grasp, self._open_command = grasp, command  # latched only once it lies still
             self._stage = "descend"
-            return self._chunk(tcp, self._grasp, 0.0, c.fine_speed)
+            return self._chunk(tcp, self._grasp, command, c.fine_speed)
         if not self.component_at_rest:
             self._progress = None  # following a part that still moves is no stall
         elif self._stalled(tcp, via, obs.t, arrived_m=0.004):
             return self._missed()
-        return self._chunk(tcp, via, 0.0)
+        return self._chunk(tcp, via, command)
 
     def _descend(self, tcp, obs):
         c = self.config
@@ -265,7 +285,7 @@ class ScriptedCorrector:
             return self._close(tcp, obs)
         if self._stalled(tcp, self._grasp, obs.t, arrived_m=c.stop_tolerance_m * 2):
             return self._missed()
-        return self._chunk(tcp, self._grasp, 0.0, c.fine_speed)
+        return self._chunk(tcp, self._grasp, self._open_command, c.fine_speed)
 
     def _close(self, tcp, obs):
         c = self.config

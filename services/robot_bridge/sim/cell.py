@@ -59,6 +59,7 @@ _GRIPPER_TABLE_POINTS = 12  # gripper configurations measured from open to close
 _GRIPPER_MAX_SETTLE_S = 1.0  # s of free-air closing per configuration, at most (until the fingers rest)
 _GRIPPER_REST_SPEED = 1e-3  # rad/s of the finger driver: at rest
 _PAD_OVERHANG = 0.002  # a pad may overhang the part's end by this much (m)
+REGRASP_OPEN_MARGIN = 0.012  # m: a regrasp opens this much wider than the part, not fully (neighbours)
 _GRASP_SHIFTS = (0.0, 0.004, -0.004, 0.008, -0.008)  # m along the pads, tried in order
 _POKE_FREE_STEPS = 5  # steps without pad contact after which the knock-out poke counts as done
 INDUCED_FAILURE_FORCE_SCALE = 2.5  # of knock_out_force: the poker's force limit for an induced grasp failure
@@ -66,6 +67,13 @@ FAILURE_LIFT = 0.02  # m a regrasped component must rise before an induced grasp
 MAX_FAILURE_PUSHES = 3  # pushes of one induced failure, each FAILURE_LIFT higher, while the part stays held
 _SLIP_PRIORITY = 10  # added to the pads' contact priority during a slip: theirs is the contact's friction
 _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (~0.02 N of 100 N)
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    pose: np.ndarray  # (6,) TCP
+    open_width_m: float | None  # pad gap to open to before the descent (None: fully)
+    clear: bool  # the gripper descends and closes there touching nothing but the part (False: none does)
 
 
 @dataclass
@@ -124,7 +132,7 @@ class SimCell:
         self._scene_qpos = np.concatenate([  # qpos of everything but the robot (parts, lever, bracket)
             np.arange(m.jnt_qposadr[j], ends[j]) for j in range(m.njnt)
             if m.body_rootid[m.jnt_bodyid[j]] != self._robot_root] or [np.zeros(0, dtype=int)])
-        self._free_grasp: tuple[bytes, np.ndarray] | None = None  # (scene qpos key, clear free grasp)
+        self._free_grasp: tuple[bytes, GraspPlan] | None = None  # (scene qpos key, the free grasp planned)
         self._clearance_data = mujoco.MjData(self.model)  # scratch scene of the regrasp clearance check
         self._arm_qpos = np.array([m.joint(n).qposadr[0] for n in ARM_JOINTS])
         self._gripper_qpos = np.concatenate([  # qpos of the gripper's joints (the robot's but the arm's)
@@ -271,27 +279,34 @@ class SimCell:
     def grasp_pose(self) -> np.ndarray:
         """TCP pose (6,) that grasps the active component where it lies now (privileged: for the
         scripted corrector's regrasp). In its seat: the reference skill's pick pose."""
+        return self.grasp_plan().pose
+
+    def grasp_plan(self) -> GraspPlan:
+        """The regrasp of the active component where it lies now (privileged: the scripted corrector's):
+        the pose, how wide to open for it, and whether the gripper reaches it clear of everything else.
+        In its seat: the reference skill's pick pose; in the fingers: where it is."""
         if self._placement is None:
             raise SimError("reset() first")
         pose = self._task.grasp_pose(self.data)
         if not self._task.out_of_seat(self.data) or self._grasp_contacts().both:
-            return pose  # in its seat: the reference pick; in the fingers: where it is, nothing to check
+            return GraspPlan(pose, None, True)  # nothing to check
         # The clearance check costs up to tens of ms: reuse the answer while nothing but the robot moved.
         key = np.round(self.data.qpos[self._scene_qpos], 5).tobytes()
         if self._free_grasp is None or self._free_grasp[0] != key:
             self._free_grasp = (key, self._clear_free_grasp(pose))
-        return self._free_grasp[1].copy()
+        plan = self._free_grasp[1]
+        return GraspPlan(plan.pose.copy(), plan.open_width_m, plan.clear)
 
-    def _clear_free_grasp(self, best: np.ndarray) -> np.ndarray:
-        """Among the free grasps of the (single-box) component, the first the gripper descends to and
-        closes at without touching anything but the part (the opened bracket, the lever, a wall; see
-        ``_fingers_clear``); ``best`` if none."""
+    def _clear_free_grasp(self, best: np.ndarray) -> GraspPlan:
+        """Among the free grasps of the (single-box) component, the first the gripper descends to, opened
+        ``REGRASP_OPEN_MARGIN`` wider than the part, and closes at without touching anything but the part
+        (the opened bracket, the lever, a wall; see ``_fingers_clear``); ``best``, not clear, if none."""
         comp = self._task.component_geoms
         if len(comp) != 1:
-            return best
+            return GraspPlan(best, None, True)  # not a box: not planned here, tried as it is
         geom = next(iter(comp))
         if self.model.geom_type[geom] != mujoco.mjtGeom.mjGEOM_BOX:
-            return best
+            return GraspPlan(best, None, True)
         body = self.model.geom_bodyid[geom]
         pose = np.concatenate([self.data.xpos[body], P.matrix_to_rotvec(self.data.xmat[body].reshape(3, 3))])
         half = np.asarray(self.model.geom_size[geom], dtype=float)
@@ -306,8 +321,12 @@ class SimCell:
                 shifted = candidate.copy()
                 shifted[:3] += tool_x * shift
                 if self._fingers_clear(shifted, width, body):
-                    return shifted
-        return best
+                    return GraspPlan(shifted, self._regrasp_opening(width), True)
+        return GraspPlan(best, None, False)
+
+    def _regrasp_opening(self, width: float) -> float:
+        """Pad gap (m) to open to for a regrasp across ``width``: the margin wider, at most fully open."""
+        return min(width + REGRASP_OPEN_MARGIN, self._gripper_configs()[0][0])
 
     def _fingers_clear(self, pose: np.ndarray, width: float, component_body: int) -> bool:
         """The whole gripper, not only its fingertips, touches nothing but the part on the regrasp: open
@@ -326,7 +345,8 @@ class SimCell:
         for p, dz in zip(descent, _DESCENT_CHECKS, strict=True):
             p[2] += dz
         configs = self._gripper_configs()
-        open_q = configs[0][1]
+        opening = self._regrasp_opening(width)
+        open_q = [g for gap, g in configs if gap >= opening - 1e-9][-1]  # the narrowest as wide as the opening
         closing = [g for gap, g in configs if gap >= width - _CLOSE_CHECK_MARGIN]
         for p, fingers in [(p, [open_q]) for p in descent[:-1]] + [(descent[-1], closing)]:
             q, ok = self._arm.solve(p, q)

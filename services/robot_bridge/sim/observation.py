@@ -45,6 +45,7 @@ def truth_message(sim: Any, seq: int) -> GroundTruth:
     """The privileged ground truth of the simulated cell, for the scripted operator and evaluation."""
     truth = sim.truth()
     tolerance = sim.task.tolerance
+    grasp = sim.grasp_plan()
     return GroundTruth(
         t=sim.time, seq=seq, task=sim.task.name,
         flags={k: bool(v) for k, v in truth.items() if isinstance(v, (bool, np.bool_))},
@@ -52,4 +53,5 @@ def truth_message(sim: Any, seq: int) -> GroundTruth:
         pregrasp_pose=np.asarray(sim.pregrasp_pose()).tolist(),
         pregrasp_tolerance_m=tolerance.position_mm / 1000.0,
         pregrasp_tolerance_rad=float(np.deg2rad(tolerance.yaw_deg)),
-        grasp_pose=np.asarray(sim.grasp_pose()).tolist())
+        grasp_pose=np.asarray(grasp.pose).tolist(), grasp_open_width_m=grasp.open_width_m,
+        grasp_clear=grasp.clear)
