@@ -185,7 +185,8 @@ KEY_TABLE: tuple[KeySpec, ...] = (
             "simulation ground truth, 10 Hz: for reports and the scripted backend (the policies subscribe "
             "only with a backend that needs it)"),
     KeySpec("sim_perturb", "put", "Perturbation", ("supervisor",), ("robot_bridge",),
-            "knock the part out, or make a grasp fail (episode options of a run request)"),
+            "a failure of the carry (drawn, or the fixed knock-out), or make a grasp fail (episode options of a run "
+            "request)"),
     KeySpec("sim_reset", "query", "SimReset", ("supervisor",), ("robot_bridge",),
             "a fresh simulated episode: task, placement split, seed", "ControlReply"),
     # liveliness and introspection
