@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import zenoh
 
 from services.common.config import CellConfig
+from services.common.logs import terminal_logging
 from services.common.service import Service
 from services.common.session import in_process_config
 
@@ -45,6 +46,7 @@ def local_cell(cell: CellConfig, classes: tuple[type[Service], ...] | None = Non
                session: zenoh.Session | None = None) -> Iterator[LocalCell]:
     """Start ``classes`` (default: all five services) for ``cell`` on ``session`` (default: a new
     in-process one); stop, join and close them, and the session if it is ours, on the way out."""
+    terminal_logging()
     own = session is None
     session = session if session is not None else zenoh.open(in_process_config())
     services: list[Service] = []

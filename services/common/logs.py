@@ -24,6 +24,28 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(entry, default=str)
 
 
+class TextFormatter(logging.Formatter):
+    """One line per record for a terminal: the logger (the service), the level, the message and its fields."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        fields = getattr(record, "fields", None) or {}
+        text = " ".join([f"{record.name} {record.levelname.lower()}: {record.getMessage()}",
+                         *(f"{k}={v}" for k, v in fields.items())])
+        return text + ("\n" + self.formatException(record.exc_info) if record.exc_info else "")
+
+
+def terminal_logging(level: int = logging.WARNING) -> None:
+    """Services run in this process (an in-process cell) log to stderr one line per record, fields
+    included, unless the process has set up its logging already."""
+    root = logging.getLogger()
+    if root.handlers:
+        return
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(TextFormatter())
+    root.addHandler(handler)
+    root.setLevel(level)
+
+
 def setup_logging(service: str, level: str = "INFO") -> logging.Logger:
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(JsonFormatter(service))
