@@ -18,6 +18,16 @@ def _at(t: float, tcp: np.ndarray) -> Observation:
     return obs.model_copy(update={"t": t, "state": obs.state.model_copy(update={"tcp_pose": tcp.tolist()})})
 
 
+def _setup():
+    """(config, a grasp pose 10 cm below home, the via point above it, a reset corrector)."""
+    config = ScriptedConfig()
+    grasp = np.asarray(examples.HOME_POSE) - np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
+    via = grasp + np.array([0.0, 0.0, config.via_height, 0.0, 0.0, 0.0])
+    corrector = ScriptedCorrector(config)
+    corrector.reset("ram", "")
+    return config, grasp, via, corrector
+
+
 def _run(corrector: ScriptedCorrector, tcp_of, grasp: list[float], seconds: float, dt: float = 0.1,
          width_of=None, **plan):
     """Feed the corrector a resting part and observations for ``seconds``; its chunks, stages, regrasps."""
@@ -33,12 +43,8 @@ def _run(corrector: ScriptedCorrector, tcp_of, grasp: list[float], seconds: floa
 
 
 def test_a_descent_blocked_on_the_way_is_retried_then_given_up_with_the_stop_token():
-    config = ScriptedConfig()
-    grasp = np.asarray(examples.HOME_POSE) - np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
-    via = grasp + np.array([0.0, 0.0, config.via_height, 0.0, 0.0, 0.0])
+    config, grasp, via, corrector = _setup()
     blocked = via - np.array([0.0, 0.0, 0.045, 0.0, 0.0, 0.0])  # resting on something 15 mm above the grasp
-    corrector = ScriptedCorrector(config)
-    corrector.reset("ram", "")
     # At the via point until the descent starts, then stuck where the fingers met the obstacle.
     steps = _run(corrector, lambda t: via if t < 0.5 else blocked, list(grasp), seconds=30.0)
     stages = [stage for _, stage, _ in steps]
@@ -54,11 +60,7 @@ def test_a_descent_blocked_on_the_way_is_retried_then_given_up_with_the_stop_tok
 
 
 def test_a_descent_that_keeps_moving_is_not_a_stall():
-    config = ScriptedConfig()
-    grasp = np.asarray(examples.HOME_POSE) - np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
-    via = grasp + np.array([0.0, 0.0, config.via_height, 0.0, 0.0, 0.0])
-    corrector = ScriptedCorrector(config)
-    corrector.reset("ram", "")
+    config, grasp, via, corrector = _setup()
 
     def slow_descent(t):  # 2 mm/s from the via point: slow, but it comes closer
         return via - np.array([0.0, 0.0, min(max(t - 0.5, 0.0) * 0.002, config.via_height), 0, 0, 0])
@@ -69,11 +71,7 @@ def test_a_descent_that_keeps_moving_is_not_a_stall():
 
 
 def test_it_opens_only_as_wide_as_the_regrasp_needs():
-    config = ScriptedConfig()
-    grasp = np.asarray(examples.HOME_POSE) - np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
-    via = grasp + np.array([0.0, 0.0, config.via_height, 0.0, 0.0, 0.0])
-    corrector = ScriptedCorrector(config)
-    corrector.reset("ram", "")
+    config, grasp, via, corrector = _setup()
     # a 30 mm opening asked for; the hand reports 30 mm (narrower than the full-open threshold)
     steps = _run(corrector, lambda t: via, list(grasp), seconds=2.0, width_of=lambda t: 0.030,
                  grasp_open_width_m=0.030)
@@ -83,10 +81,7 @@ def test_it_opens_only_as_wide_as_the_regrasp_needs():
 
 
 def test_a_part_no_grasp_reaches_clear_is_given_up_at_once_and_said_so():
-    config = ScriptedConfig()
-    grasp = np.asarray(examples.HOME_POSE) - np.array([0.0, 0.0, 0.1, 0.0, 0.0, 0.0])
-    corrector = ScriptedCorrector(config)
-    corrector.reset("ram", "")
+    config, grasp, _, corrector = _setup()
     steps = _run(corrector, lambda t: np.asarray(examples.HOME_POSE), list(grasp), seconds=1.0, grasp_clear=False)
     stops = [i for i, (chunk, _, _) in enumerate(steps) if np.any(chunk[:, 6] == STOP_TOKEN)]
     # at the first inference that knows the part at rest (rest_samples still truth samples): no descent
