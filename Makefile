@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: demo test lint install clean bench
+.PHONY: demo test lint install clean bench lerobot-venv
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -35,6 +35,13 @@ test: lint
 bench: $(STAMP)
 	$(BIN)/selfvla bench codec
 	$(BIN)/selfvla bench bus
+
+# LeRobot's own dataset reader (PyPI lerobot-dataset), for tests/data/test_pipeline.py: its own venv, as it
+# needs torch with torchvision, and this machine's x86_64 torchvision wheels need torch's CUDA build (6 GB).
+LEROBOT_VENV := .cache/lerobot-dataset-venv
+lerobot-venv:
+	test -x $(LEROBOT_VENV)/bin/python || $(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install torch==2.14.1 torchvision==0.29.1 lerobot-dataset
 
 clean:
 	rm -rf $(VENV) run *.egg-info

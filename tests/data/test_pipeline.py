@@ -1,5 +1,6 @@
 """Record a tiny demonstration, build the datasets, export both LeRobot formats and check them with
-the independent reader lerobot-doctor (installed into .cache/lerobot-doctor-venv on first use)."""
+the independent reader lerobot-doctor (installed into .cache/lerobot-doctor-venv on first use) and with
+LeRobot's own reader (where ``make lerobot-venv`` installed it), and the RLDS export with TFDS."""
 
 import json
 import subprocess
@@ -106,6 +107,44 @@ def test_export_passes_lerobot_doctor(pipeline, fmt):
     assert not failed, failed
     assert next(c for c in report["checks"] if c["name"].startswith("Metadata"))["severity"] == "PASS"
     assert next(c for c in report["checks"] if c["name"].startswith("Video"))["severity"] == "PASS"
+
+
+LEROBOT_PYTHON = ROOT / ".cache" / "lerobot-dataset-venv" / "bin" / "python"
+
+
+def test_export_reads_back_with_lerobots_own_reader(pipeline):
+    """LeRobot's ``LeRobotDataset`` (PyPI lerobot-dataset) on our v3.0 export. Its venv needs a torch and
+    torchvision pair, 6 GB here (the x86_64 torchvision wheels need torch's CUDA build): made by
+    ``make lerobot-venv``, not on every test run."""
+    if not LEROBOT_PYTHON.exists():
+        pytest.skip("LeRobot's reader is not installed: `make lerobot-venv` (6 GB) to run this test")
+    tmp, _, built = pipeline
+    out = tmp / "lerobot-reader-v3.0"
+    export(str(tmp / "ds" / "planner_30hz"), "lerobot-v3.0", str(out))
+    run = subprocess.run([str(LEROBOT_PYTHON), str(ROOT / "vla" / "data" / "lerobot_reader.py"), str(out)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    got = json.loads(run.stdout.strip().splitlines()[-1])
+    frames = built["planner_30hz"]["frames"]
+    assert got["codebase_version"] == "v3.0" and got["fps"] == 30
+    assert got["total_frames"] == got["num_frames"] == frames and got["total_episodes"] == got["num_episodes"] == 1
+    raw = read_episode(list_episodes(tmp / "raw")[0][1], images=False)
+    assert got["tasks"] == {"0": raw.meta["instruction"]} and got["task_index"] == [0]
+    cameras = ["observation.images.wrist", "observation.images.side"]
+    assert sorted(got["video_keys"]) == sorted(cameras)
+    for camera in cameras:  # the statistics LeRobot's normalisation reads, per channel
+        assert got["stats"][camera]["mean"] == [3, 1, 1] and got["stats"][camera]["std"] == [3, 1, 1]
+        (video,) = got["videos"][camera]
+        assert video["frames"] == frames and video["shape"][2] == 3 and 5.0 < video["mean"] < 250.0
+    data = pq.read_table(sorted((out / "data").rglob("*.parquet"))[0])
+    assert got["action_sum"] == pytest.approx(float(np.sum(np.asarray(data.column("action").to_pylist()))), rel=1e-6)
+    assert got["state_sum"] == pytest.approx(
+        float(np.sum(np.asarray(data.column("observation.state").to_pylist()))), rel=1e-6)
+    if "item" in got:  # LeRobot's own video decoder could run: one frame with both cameras
+        assert got["item_task"] == raw.meta["instruction"]
+        assert all(got["item"][c][0] == 3 for c in cameras)
+    else:  # torchcodec without FFmpeg's libraries, and torchvision without VideoReader: only that
+        assert "VideoReader" in got["item_error"] or "torchcodec" in got["item_error"], got["item_error"]
 
 
 def test_export_rlds_reads_back_with_tensorflow_datasets(pipeline):
