@@ -152,14 +152,19 @@ class BridgeCore:
     # --- commands ------------------------------------------------------------------------------
 
     def update_mode(self, mode: ModeAnnouncement) -> None:
-        was_estop = self.authority.estop_latched
+        was_estop, previous = self.authority.estop_latched, self.authority.controller
         if not self.authority.update_mode(mode.mode.value, mode.epoch, mode.controller):
             return
 
         if self.authority.estop_latched and not was_estop:
             self._halt(controlled=False)
-        elif self.authority.controller is None and self.moving:
-            self._halt(controlled=True)  # nobody holds authority any more
+        elif self.authority.controller != previous:
+            # the motion and the monitor's arming are the previous controller's, who may no longer
+            # command them, not even to stop or disarm (nobody holds authority any more, or the next
+            # controller has yet to send its first command)
+            self.monitor.disarm()
+            if self.moving:
+                self._halt(controlled=True)
 
     def service_lost(self, service: str) -> bool:
         """A service's liveliness disappeared. If it held control (or was the supervisor), the arm stops

@@ -116,7 +116,12 @@ class SkillsService(Service):
 
     def _perform(self, actions) -> None:
         epoch = self._run.epoch
+        # Authority gone (a new epoch): the bridge stopped the run's motion itself when it changed hands,
+        # and a stop or a monitor command of the old epoch would only be refused.
+        in_control = self.mode is not None and self.mode.epoch == epoch and self.mode.controller == self.name
         for action in actions:
+            if isinstance(action, (StopArm, SetDropMonitor)) and not in_control:
+                continue
             if isinstance(action, SendPath):
                 self.publish(self.keys.cmd_path, PathCommand(
                     source=self.name, epoch=epoch, path_id=action.path_id, waypoints=list(action.waypoints)))
