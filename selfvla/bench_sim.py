@@ -188,7 +188,8 @@ def drop_latency(trials: int = 8) -> dict:
             if drop is None:
                 events.append({"task": task, "seed": trial, "drop": None})
                 continue
-            knock_out, contact_lost, held_accel = _knock_out(tap, drop)
+            truths = [codec.decode(b, GroundTruth) for _, b in tap.of("truth")]
+            knock_out, contact_lost, held_accel = knock_out_times(truths, drop)
             latency = None if knock_out is None else _r((drop.t - knock_out) * 1e3)
             after_contact = None if contact_lost is None else _r((drop.t - contact_lost) * 1e3)
             if latency is not None:
@@ -222,12 +223,11 @@ def _since_reset(messages: list) -> list:
     return messages[start:]
 
 
-def _knock_out(tap: _Tap, drop: DropEvent) -> tuple[float | None, float | None, float | None]:
+def knock_out_times(truths: list[GroundTruth], drop: DropEvent) -> tuple[float | None, float | None, float | None]:
     """Robot times of the knock-out before ``drop`` and of the pads' last contact with the part after it
     (the first truth step with ``component_held`` false; None if not found), and the held part's highest
     acceleration (m/s^2) in the search window before the knock-out (all of the window if none was found)."""
-    truths = [m for m in _since_reset([codec.decode(b, GroundTruth) for _, b in tap.of("truth")])
-              if drop.t - SEARCH_S <= m.t <= drop.t + 1e-9]
+    truths = [m for m in _since_reset(truths) if drop.t - SEARCH_S <= m.t <= drop.t + 1e-9]
     if len(truths) < 3:
         return None, None, None
     t = np.array([m.t for m in truths])
