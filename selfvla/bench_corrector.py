@@ -57,7 +57,7 @@ def corrector_probe(task: str, trials: int, seed: int, corrector: str = "torch",
                                           f"corrector {task}", progress, row_status=True)
     dropped = [r for r in rows if r["dropped"]]
     recovered = [r for r in dropped if r["recovered"]]
-    gave_up = [r for r in dropped if r["gave_up"] and not r["recovered"]]
+    gave_up = [r for r in dropped if _given_up(r)]
     extra = [s["services"]["corrector"].get("extra", {}) for s in statuses]
     return {"task": task, "corrector": corrector, "checkpoint": checkpoint if corrector == "torch" else None,
             "planner": planner, "split": split, "knock_out": knock_out, "trials": trials, "dropped": len(dropped),
@@ -82,8 +82,14 @@ def by_failure(rows: list[dict]) -> dict[str, dict[str, int]]:
         n["trials"] += 1
         n["dropped"] += int(r["dropped"])
         n["recovered"] += int(r["recovered"])
-        n["gave_up"] += int(bool(r["dropped"] and r["gave_up"] and not r["recovered"]))
+        n["gave_up"] += int(_given_up(r))
     return dict(sorted(out.items()))
+
+
+def _given_up(row: dict) -> bool:
+    """A drop the corrector gave up on and that was not recovered (a part may come to rest in the tray
+    anyway)."""
+    return bool(row["dropped"] and row["gave_up"] and not row["recovered"])
 
 
 def _rate(k: int, n: int) -> float | None:

@@ -87,7 +87,7 @@ def running_cell(args, quiet: bool, index: int = 0) -> Iterator:
 
 def knock_out_phase(args) -> str | None:
     """The ``knock_out`` episode option of `demo`'s and `eval`'s ``--knock-out [--knock-out-phase P]``."""
-    return (getattr(args, "knock_out_phase", None) or "any") if args.knock_out else None
+    return args.knock_out_phase if args.knock_out else None
 
 
 def episode_options(args) -> EpisodeOptions:

@@ -481,7 +481,7 @@ def start_column(args, task: str, mode: str, out: Path, resume: bool) -> tuple[E
 
 
 def run_eval(args) -> int:
-    from selfvla.demo import knock_out_phase, running_cell
+    from selfvla.demo import running_cell
 
     spec, out = start_column(args, args.task, args.mode, Path(args.out) if args.out else default_out("eval"),
                              args.resume)
@@ -493,9 +493,10 @@ def run_eval(args) -> int:
                                 bar, film=args.videos >= 0)[out]
     info = out.write_summary(rows)
     wall = time.monotonic() - t0
+    knocked_out = spec.options.knock_out
     result = {"task": args.task, "mode": args.mode, "planner": args.planner, "seed": args.seed, "trials": len(rows),
               **{s: info.aggregated.stages[s].successes for s in STAGES}, "cells": args.cells,
-              "knock_out": knock_out_phase(args), "out": str(out.root),
+              "knock_out": knocked_out, "out": str(out.root),
               "mean_success_time_s": info.aggregated.mean_success_time_s, "categories": info.aggregated.categories,
               "wall_s": round(wall, 1), "episodes": rows,
               "episodes_per_minute": round(len(rows) / (wall / 60.0), 2) if wall > 0 else None}
@@ -506,7 +507,7 @@ def run_eval(args) -> int:
         marks = " ".join("x" if r[s] else "." for s in STAGES)
         print(f"  {r['index']:>3} seed {r['seed']:>10}  {marks}  {r.get('category') or '':<22} {r['ended_because']}")
     n = result["trials"]
-    knocked = f", carry failures drawn in {knock_out_phase(args)}" if knock_out_phase(args) else ""
+    knocked = f", carry failures: {knocked_out}" if knocked_out else ""
     print(f"{args.task} {args.mode} ({args.planner}{knocked}): "
           + ", ".join(f"{s} {result[s]}/{n} {list(info.aggregated.stages[s].wilson95)}" for s in STAGES))
     print(f"mean time of the successes: {info.aggregated.mean_success_time_s} s; {args.cells} cell(s): "

@@ -52,7 +52,7 @@ from services.robot_bridge.cameras import (
 )
 from services.robot_bridge.core import BridgeCore, CommandRefused, CoreConfig, StepOutput
 from services.robot_bridge.motion import MotionLimits
-from services.robot_bridge.sim.knockout import CarryFailureTrigger, TransportKnockOut
+from services.robot_bridge.sim.knockout import CarryFailureTrigger
 from services.robot_bridge.sim.observation import CameraConfig, camera_image, truth_message
 from services.robot_bridge.ur.arm import UrConfig
 
@@ -76,7 +76,7 @@ class BridgeConfig(Frozen):
     # A knock-out "at placement" fires once the TCP has carried the part this far (m, horizontally) from
     # where the drop monitor was armed: a drop in the transport, over the open board, not back onto the socket's
     # lever and bracket (where a fall lands the part leaning in ways no scripted regrasp always clears).
-    knock_out_transport_m: float = Field(0.10, ge=0.0)
+    knock_out_transport_m: float = Field(0.10, ge=0.0, le=1.0)
     # The episode the cell starts in (a sim/reset message changes it).
     task: Task = "cpu"
     split: Literal["paper8", "train", "test"] = "test"
@@ -131,7 +131,9 @@ class BridgeService(Service):
         self._sim0 = robot.time
         self._next_truth_t = 0.0
         self._truth_seq = 0
-        self._transport_knockout = TransportKnockOut(self.config.knock_out_transport_m)
+        # the fixed knock-out (sim.knock_out: out past the fingertips) where the transport's distance says
+        self._fixed_knock_out = CarryFailure(kind="push", phase="transport", at_m=self.config.knock_out_transport_m)
+        self._transport_knockout = CarryFailureTrigger()
         self._carry_failure = CarryFailureTrigger()
         self.carry_failures = 0  # drawn carry failures applied (simulation)
         self._held: list[tuple[float, str, Any, Any]] = []  # (wall deadline, key, command, apply)
@@ -273,7 +275,7 @@ class BridgeService(Service):
         elif p.at == "now":
             self.sim.knock_out()
         else:
-            self._transport_knockout.schedule()  # in the transport after the next arming of the drop monitor
+            self._transport_knockout.schedule(self._fixed_knock_out)  # after the next arming of the monitor
 
     def _on_reset(self, request: SimReset) -> ControlReply:
         if self.core.moving:
@@ -282,7 +284,7 @@ class BridgeService(Service):
         self.sim.rendered(wait=True)  # frames still rendering show the old episode: never published
         self._awaiting_obs, self._policy_rest_until, self._policy_chunk_end = None, 0.0, 0.0
         reset_sim(self.sim, request.task, request.split, request.seed)
-        self._transport_knockout.pending = False  # a failure asked for the last episode is not this one's
+        self._transport_knockout.schedule(None)  # a failure asked for the last episode is not this one's
         self._carry_failure.schedule(None)
         self.core.reset_robot()
         self._realign_clock()
@@ -424,11 +426,11 @@ class BridgeService(Service):
 
     def _sim_extras(self) -> None:
         sim = self.sim
-        knockout = self._transport_knockout
-        if knockout.pending and knockout.due(self.core.monitor.armed, sim.tcp_pose()[:3]):
-            sim.knock_out()
-        if self._carry_failure.pending:
-            failure = self._carry_failure.due(self.core.monitor.armed, sim.tcp_pose()[:3])
+        if self._transport_knockout.pending or self._carry_failure.pending:
+            armed, tcp = self.core.monitor.armed, sim.tcp_pose()[:3]
+            if self._transport_knockout.due(armed, tcp) is not None:
+                sim.knock_out()
+            failure = self._carry_failure.due(armed, tcp)
             if failure is not None:
                 self._apply_carry_failure(failure)
         if sim.time + 1e-9 >= self._next_truth_t:

@@ -4,13 +4,15 @@ trigger, on the TCP's path while the drop monitor is armed."""
 import numpy as np
 
 from schemas.messages import CarryFailure
-from services.robot_bridge.sim.knockout import DESCENT_BEGUN_M, LIFT_END_M, CarryFailureTrigger, TransportKnockOut
+from services.robot_bridge.sim.knockout import DESCENT_BEGUN_M, LIFT_END_M, CarryFailureTrigger
+
+FIXED = CarryFailure(kind="push", phase="transport", at_m=0.10)  # the bridge's fixed knock-out, 10 cm in
 
 
 def test_fires_once_the_part_is_carried_the_distance_into_the_transport():
-    knockout = TransportKnockOut(0.10)
+    knockout = CarryFailureTrigger()
     assert not knockout.due(True, np.zeros(3))  # not scheduled: never
-    knockout.schedule()
+    knockout.schedule(FIXED)
     assert not knockout.due(False, np.array([5.0, 0.0, 0.0]))  # monitor off: the lift has not begun
     assert not knockout.due(True, np.array([1.0, 0.0, 0.0]))  # armed here, at the grasp
     assert not knockout.due(True, np.array([1.0, 0.0, 0.15]))  # the lift goes straight up
@@ -20,8 +22,8 @@ def test_fires_once_the_part_is_carried_the_distance_into_the_transport():
 
 
 def test_a_disarmed_monitor_restarts_the_distance():
-    knockout = TransportKnockOut(0.10)
-    knockout.schedule()
+    knockout = CarryFailureTrigger()
+    knockout.schedule(FIXED)
     assert not knockout.due(True, np.zeros(3))
     assert not knockout.due(False, np.array([0.2, 0.0, 0.0]))  # e.g. a pick re-armed later
     assert not knockout.due(True, np.array([0.2, 0.0, 0.0]))

@@ -1,40 +1,12 @@
-"""When a failure of the carry happens: the fixed knock-out "in transport" (a ``knock_out``
-perturbation at placement, for tests and benchmarks) and the drawn failures (``carry_failure``)."""
+"""When a failure of the carry happens, from the TCP's path while the drop monitor is armed: the drawn
+failures (``carry_failure``) and the fixed knock-out "in transport" (a ``knock_out`` perturbation at
+placement, for tests and benchmarks: a transport failure ``knock_out_transport_m`` into the carry)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from schemas.messages import CarryFailure
-
-
-class TransportKnockOut:
-    """Once scheduled, fires when the TCP has carried the part ``distance_m`` horizontally from where the
-    drop monitor last armed: the monitor arms for the lift, which goes straight up, so this is that far
-    into the transport, the part well clear of its seat."""
-
-    def __init__(self, distance_m: float):
-        self.distance_m = distance_m
-        self.pending = False
-        self._from: np.ndarray | None = None  # TCP position where the monitor armed
-
-    def schedule(self) -> None:
-        self.pending, self._from = True, None
-
-    def due(self, monitor_armed: bool, tcp_position: np.ndarray) -> bool:
-        """Call every control step; True once, at the step the knock-out should happen."""
-        if not self.pending:
-            return False
-        if not monitor_armed:
-            self._from = None  # measured from the arming that starts a transport
-            return False
-        if self._from is None:
-            self._from = np.array(tcp_position, dtype=float)
-        if np.linalg.norm(np.asarray(tcp_position)[:2] - self._from[:2]) < self.distance_m:
-            return False
-        self.pending, self._from = False, None
-        return True
-
 
 LIFT_END_M = 0.01  # m of horizontal travel from where the monitor armed: the lift (straight up) is over
 DESCENT_BEGUN_M = 0.005  # m below the carry's highest point after the lift: the descent has begun
