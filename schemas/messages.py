@@ -515,9 +515,10 @@ class GroundTruth(Message):
     pregrasp_tolerance_rad: Annotated[float, Field(gt=0.0, allow_inf_nan=False)] = 0.05
     grasp_pose: Pose  # TCP pose that grasps the component where it lies now (for a regrasp)
     # The regrasp's opening (pad gap, m; None: fully open) and whether any grasp the gripper reaches
-    # there touches nothing but the part (False: the resting pose is unrecoverable by a grasp).
+    # there touches nothing but the part (False: the resting pose is unrecoverable by a grasp; None: not
+    # checked, as the simulated cell plans the regrasp only while the corrector holds control).
     grasp_open_width_m: Annotated[float, Field(gt=0.0, le=0.2, allow_inf_nan=False)] | None = None
-    grasp_clear: bool = True
+    grasp_clear: bool | None = True
 
 
 class Perturbation(Message):

@@ -19,7 +19,7 @@ from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any, Literal
 
-from pydantic import Field
+from pydantic import Field, ValidationError
 
 from schemas import codec
 from schemas.errors import ConfigError
@@ -247,8 +247,11 @@ class BridgeService(Service):
                 self._held.append((deadline, key, command, apply))
 
     def _on_mode(self, _key: str, mode: ModeAnnouncement) -> None:
+        was_correcting = self._correcting
         self.core.update_mode(mode)
         a = self.core.authority
+        if self.sim is not None and self._correcting and not was_correcting:
+            self._publish_truth()  # the regrasp plan now, not at the truth's next period
         if a.controller not in POLICY_ROLES:
             self._awaiting_obs = None
         elif a.epoch != self._control_epoch:
@@ -444,10 +447,20 @@ class BridgeService(Service):
         self.carry_failures += 1
         log_event(self.log, logging.INFO, "carry failure", kind=f.kind, phase=f.phase, t=round(self.sim.time, 3))
 
+    @property
+    def _correcting(self) -> bool:
+        return self.core.authority.controller == "corrector"
+
     def _publish_truth(self) -> None:
         self._next_truth_t = self.sim.time + 1.0 / self.config.truth_hz
         self._truth_seq += 1
-        self.publish(self.keys.sim_truth, truth_message(self.sim, self._truth_seq))
+        # The regrasp's clearance check costs up to tens of ms: only the scripted corrector reads it.
+        try:
+            truth = truth_message(self.sim, self._truth_seq, plan_grasp=self._correcting)
+        except ValidationError as exc:  # e.g. a part gone through the floor: the simulation steps on
+            self.reject(self.keys.sim_truth, "invalid_truth", str(exc).splitlines()[0])
+            return
+        self.publish(self.keys.sim_truth, truth)
 
     def status_extra(self) -> dict[str, Any]:
         c = self.core

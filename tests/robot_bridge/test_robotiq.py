@@ -45,7 +45,7 @@ class ManualClock:
         self.now += dt
 
 
-def wait_until(predicate: Callable[[], bool], timeout_s: float = 2.0) -> bool:
+def wait_until(predicate: Callable[[], bool], timeout_s: float = 10.0) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if predicate():

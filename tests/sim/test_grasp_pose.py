@@ -10,7 +10,8 @@ from geometry import pose as P
 from services.robot_bridge.sim import frames
 from services.robot_bridge.sim import placements as PL
 from services.robot_bridge.sim.cell import REGRASP_OPEN_MARGIN
-from services.robot_bridge.sim.scene import fingertip_below_tcp
+from services.robot_bridge.sim.observation import truth_message
+from services.robot_bridge.sim.scene import FLOOR_Z, fingertip_below_tcp
 from services.robot_bridge.sim.tasks.grasp import TIP_CLEARANCE, free_grasp_candidates, free_grasp_pose
 
 MM = 1e-3
@@ -98,7 +99,12 @@ def test_a_part_out_of_the_arms_reach_has_no_clear_grasp(cell):
     mujoco.mj_forward(cell.model, cell.data)
     cell.step(500)
     assert cell.truth()["component_out_of_seat"]
-    assert not cell.grasp_plan().clear
+    assert cell.grasp_plan().clear is False
+    # the ground truth plans the regrasp only when asked (the bridge asks while the corrector holds control)
+    assert truth_message(cell, 1, plan_grasp=True).grasp_clear is False
+    unplanned = truth_message(cell, 2, plan_grasp=False)
+    assert unplanned.grasp_clear is None and unplanned.grasp_open_width_m is None
+    assert np.allclose(unplanned.grasp_pose, cell.task.grasp_pose(cell.data))
 
 
 def test_tilted_plate_is_grasped_with_the_tool_along_its_up_axis_first():
@@ -144,3 +150,23 @@ def test_cpu_leaning_in_its_cavity_is_out_of_its_seat(cell):
     mujoco.mj_forward(model, data)
     assert task.out_of_seat(data)
     assert not np.allclose(cell.grasp_pose(), seated)
+
+
+def test_a_part_knocked_off_the_table_rests_on_the_floor_out_of_reach(cell):
+    cell.reset("ram", PL.paper8()[0])
+    before = cell.render("side", 128, 128)
+    floor = cell.model.geom("floor").id
+    cell.model.geom_rgba[floor] = [1.0, 0.0, 0.0, 1.0]  # were the floor drawn, the side view would change
+    assert np.array_equal(cell.render("side", 128, 128), before)
+    body = cell.model.body(cell.task.component_body)
+    joint = cell.model.joint(body.jntadr[0])
+    qpos = cell.data.qpos[joint.qposadr[0]:joint.qposadr[0] + 7]
+    qpos[:3] = [0.85, -0.30, 0.05]  # just past the table's +x edge (0.75 m)
+    qpos[3:] = [1.0, 0.0, 0.0, 0.0]
+    mujoco.mj_forward(cell.model, cell.data)
+    cell.step(1000)  # 2 s: long enough to fall 0.8 m and settle
+    z = cell.data.xpos[body.id][2]
+    assert FLOOR_Z < z < FLOOR_Z + 0.05
+    assert np.linalg.norm(cell.data.cvel[body.id][3:]) < 0.01  # at rest there
+    assert truth_message(cell, 1).component_pose[2] == pytest.approx(z)
+    assert cell.grasp_plan().clear is False

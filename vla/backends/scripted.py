@@ -261,7 +261,7 @@ class ScriptedCorrector:
         grasp = np.asarray(self.truth.grasp_pose)  # where the component lies now (it may still move)
         via = self._above(grasp, c.via_height)
         command, opened = self._opening()
-        if self.component_at_rest and not self.truth.grasp_clear:
+        if self.component_at_rest and self.truth.grasp_clear is False:
             self.gave_up = "no grasp it reaches holds the part clear of everything else where it lies"
             return self._stop()
         if self.component_at_rest and obs.state.gripper_width > opened and error(tcp, via)[0] < 0.004:

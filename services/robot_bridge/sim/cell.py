@@ -73,7 +73,8 @@ _POKE_BISECTIONS = 12  # force resolution of the knock-out poke: limit / 2**12 (
 class GraspPlan:
     pose: np.ndarray  # (6,) TCP
     open_width_m: float | None  # pad gap to open to before the descent (None: fully)
-    clear: bool  # the gripper descends and closes there touching nothing but the part (False: none does)
+    # the gripper descends and closes there touching nothing but the part (False: none does; None: not checked)
+    clear: bool | None
 
 
 @dataclass
@@ -281,15 +282,18 @@ class SimCell:
         scripted corrector's regrasp). In its seat: the reference skill's pick pose."""
         return self.grasp_plan().pose
 
-    def grasp_plan(self) -> GraspPlan:
+    def grasp_plan(self, check_clearance: bool = True) -> GraspPlan:
         """The regrasp of the active component where it lies now (privileged: the scripted corrector's):
         the pose, how wide to open for it, and whether the gripper reaches it clear of everything else.
-        In its seat: the reference skill's pick pose; in the fingers: where it is."""
+        In its seat: the reference skill's pick pose; in the fingers: where it is. Without
+        ``check_clearance``, out of its seat: the component's grasp pose, neither opening nor clearance planned."""
         if self._placement is None:
             raise SimError("reset() first")
         pose = self._task.grasp_pose(self.data)
         if not self._task.out_of_seat(self.data) or self._grasp_contacts().both:
             return GraspPlan(pose, None, True)  # nothing to check
+        if not check_clearance:
+            return GraspPlan(pose, None, None)
         # The clearance check costs up to tens of ms: reuse the answer while nothing but the robot moved.
         key = np.round(self.data.qpos[self._scene_qpos], 5).tobytes()
         if self._free_grasp is None or self._free_grasp[0] != key:

@@ -41,11 +41,12 @@ def camera_images(sim: Any, cameras: CameraConfig) -> list[CameraImage]:
             for name in cameras.names]
 
 
-def truth_message(sim: Any, seq: int) -> GroundTruth:
-    """The privileged ground truth of the simulated cell, for the scripted operator and evaluation."""
+def truth_message(sim: Any, seq: int, plan_grasp: bool = True) -> GroundTruth:
+    """The privileged ground truth of the simulated cell, for the scripted operator and evaluation;
+    without ``plan_grasp``, the regrasp is the component's grasp pose alone, its clearance not checked."""
     truth = sim.truth()
     tolerance = sim.task.tolerance
-    grasp = sim.grasp_plan()
+    grasp = sim.grasp_plan(check_clearance=plan_grasp)
     return GroundTruth(
         t=sim.time, seq=seq, task=sim.task.name,
         flags={k: bool(v) for k, v in truth.items() if isinstance(v, (bool, np.bool_))},

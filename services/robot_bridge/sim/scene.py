@@ -55,6 +55,10 @@ TABLE_SIZE = (0.6, 0.6, 0.1)  # half extents, m; the table top is the z = 0 plan
 # Deep slabs: a box-box contact pushes a part out toward the side of the slab's centre it is on, so a
 # part knocked out at several m/s (mm per step) must not get past a thin slab's centre and tunnel.
 TABLE_CENTER = (0.15, -0.35)
+# The floor under the table: a part knocked off the table comes to rest there, out of the arm's reach,
+# as on a real cell. Drawn in no camera (geom group 4), so the cameras see what they always saw.
+FLOOR_Z = -0.75
+FLOOR_GROUP = 4
 BOARD_CENTER = (0.10, -0.45)  # fixture board centre on the table, base frame
 BOARD_HALF = (0.25, 0.20)
 BOARD_THICKNESS = 0.012
@@ -113,6 +117,8 @@ def _add_environment(spec: mujoco.MjSpec) -> None:
         pos=[TABLE_CENTER[0], TABLE_CENTER[1], -TABLE_SIZE[2]],
         rgba=[0.55, 0.45, 0.35, 1.0],
     )
+    world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0.0, 0.0, 1.0], pos=[0.0, 0.0, FLOOR_Z],
+                   group=FLOOR_GROUP, rgba=[0.5, 0.5, 0.5, 1.0])
     world.add_geom(
         name="board",
         type=mujoco.mjtGeom.mjGEOM_BOX,
