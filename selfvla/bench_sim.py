@@ -100,7 +100,7 @@ class _Tap:
             self._arrivals[name] = []
 
     def of(self, name: str, since: float = -np.inf, until: float = np.inf) -> list[tuple[float, bytes]]:
-        return [(t, b) for t, b in list(self._arrivals[name]) if since <= t <= until]
+        return [(t, b) for t, b in list(self._arrivals.get(name, ())) if since <= t <= until]  # not tapped: none
 
     def first(self, name: str, timeout_s: float) -> tuple[float, bytes] | None:
         if not self._arrived[name].wait(timeout_s):

@@ -1,10 +1,12 @@
 """The service runtime every SELF-VLA process shares.
 
-A :class:`Service` owns nothing but its wiring: typed subscriptions and queryables whose Zenoh handlers
-are channels (no work runs in a Zenoh callback), a liveliness token ``alive/<service>``, a status
-queryable, counters of received and rejected messages, and one loop that drains the channels and calls
-the service's handlers and ``tick``. The service classes do not care whether they share a process or
-a session with other services.
+A :class:`Service` owns nothing but its wiring: typed subscriptions and queryables whose Zenoh callbacks
+only put what arrived in the service's inbox and wake its loop (no decoding, no handler runs in a Zenoh
+thread), a liveliness token ``alive/<service>``, a status queryable, counters of received and rejected
+messages, and one loop that drains the inbox and calls the service's handlers and ``tick``. The loop
+sleeps until a message arrives or its ``idle_wait_s`` runs out, so an idle service costs nothing and a
+message is handled as soon as it arrives, not at the next turn of a polling loop. The service classes do
+not care whether they share a process or a session with other services.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import logging
 import os
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -36,9 +38,10 @@ QueryHandler = Callable[[Message], Message]
 
 
 class RuntimeConfig(Frozen):
-    # Sleep of the service loop when no message was waiting (s): bounds added latency.
-    idle_sleep_s: float = 0.0005
-    # Capacity of each subscription's ring channel; the oldest sample is dropped beyond it.
+    # Longest the loop sleeps when no message is waiting (s): the resolution of ``tick``'s timers (a
+    # message wakes it at once).
+    idle_wait_s: float = 0.005
+    # Capacity of each subscription's inbox; the oldest sample is dropped beyond it.
     channel_capacity: int = 64
 
 
@@ -59,6 +62,7 @@ class _Subscription:
     schemas: tuple[type[Message], ...]
     handler: Handler
     subscriber: Any
+    inbox: deque  # (key, payload bytes), appended by Zenoh's thread
 
 
 @dataclass
@@ -68,6 +72,19 @@ class _Queryable:
     handler: QueryHandler
     queryable: Any
     counted: bool  # introspection queries do not count as received traffic
+    inbox: deque  # queries, appended by Zenoh's thread
+
+
+def _into(inbox: deque, wake: threading.Event, item: Callable[[Any], Any]) -> Callable[[Any], None]:
+    """A Zenoh callback that only files what arrived and wakes the service's loop."""
+    def arrived(sample: Any) -> None:
+        inbox.append(item(sample))
+        wake.set()
+    return arrived
+
+
+def _sample_bytes(sample: Any) -> tuple[str, bytes]:
+    return str(sample.key_expr), sample.payload.to_bytes()
 
 
 class Service:
@@ -89,14 +106,16 @@ class Service:
         self._publishers: dict[str, Any] = {}
         self._logged_kinds: set[tuple[str, str]] = set()
         self._token: Any = None
-        self._liveliness: tuple[Any, Callable[[str, bool], None]] | None = None
+        self._liveliness: tuple[Any, deque, Callable[[str, bool], None]] | None = None
+        self._wake = threading.Event()  # set by every arrival: the loop's sleep ends
         self.serve(self.keys.service_status(self.name), StatusQuery, self._status_reply, counted=False)
 
     # --- wiring ----------------------------------------------------------------------------------
 
     def subscribe(self, key: str, *schemas: type[Message], handler: Handler, capacity: int | None = None) -> None:
-        channel = zenoh.handlers.RingChannel(capacity or self.runtime.channel_capacity)
-        self._subs.append(_Subscription(key, schemas, handler, self.session.declare_subscriber(key, channel)))
+        inbox: deque = deque(maxlen=capacity or self.runtime.channel_capacity)
+        subscriber = self.session.declare_subscriber(key, _into(inbox, self._wake, _sample_bytes))
+        self._subs.append(_Subscription(key, schemas, handler, subscriber, inbox))
 
     def unsubscribe(self, key: str) -> None:
         """Undeclare every subscription on ``key`` (publishers then see no match, e.g. skip rendering)."""
@@ -110,24 +129,27 @@ class Service:
     def watch_liveliness(self, key: str, handler: Callable[[str, bool], None]) -> None:
         """Call ``handler(service, alive)`` from the loop for every service (``key``: the cell's
         ``alive/*``) that declares or loses its liveliness token (those already alive first)."""
-        sub = self.session.liveliness().declare_subscriber(key, zenoh.handlers.RingChannel(64), history=True)
-        self._liveliness = (sub, handler)
+        inbox: deque = deque()  # every change counts: none is dropped
+        change = _into(inbox, self._wake, lambda sample: (str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        sub = self.session.liveliness().declare_subscriber(key, change, history=True)
+        self._liveliness = (sub, inbox, handler)
 
     def drain_liveliness(self) -> int:
-        """Hand the liveliness changes waiting in the channel to the handler; returns how many."""
+        """Hand the liveliness changes waiting in the inbox to the handler; returns how many."""
         if self._liveliness is None:
             return 0
-        sub, handler = self._liveliness
+        _sub, inbox, handler = self._liveliness
         handled = 0
-        while (sample := sub.try_recv()) is not None:
+        while inbox:
+            key, alive = inbox.popleft()
             handled += 1
-            service = self.keys.service_of_alive_key(str(sample.key_expr))
-            self._guarded("liveliness", handler, service, sample.kind == zenoh.SampleKind.PUT)
+            self._guarded("liveliness", handler, self.keys.service_of_alive_key(key), alive)
         return handled
 
     def serve(self, key: str, schema: type[Message], handler: QueryHandler, counted: bool = True) -> None:
-        queryable = self.session.declare_queryable(key, zenoh.handlers.FifoChannel(32))
-        self._queryables.append(_Queryable(key, schema, handler, queryable, counted))
+        inbox: deque = deque()
+        queryable = self.session.declare_queryable(key, _into(inbox, self._wake, lambda query: query))
+        self._queryables.append(_Queryable(key, schema, handler, queryable, counted, inbox))
 
     def publish(self, key: str, message: Message) -> None:
         publisher = self._publishers.get(key)
@@ -151,9 +173,11 @@ class Service:
         """Drain every channel once; returns the number of messages handled."""
         handled = self.drain_liveliness() + self.drain()
         for q in self._queryables:
-            while (query := q.queryable.try_recv()) is not None:
-                handled += 1
-                self._answer(query, q)
+            while q.inbox:
+                # What arrived before the query is handled before it: a mode announcement sent just ahead
+                # of a request that depends on it (the supervisor's skill invocation).
+                handled += self.drain() + 1
+                self._answer(q.inbox.popleft(), q)
         return handled
 
     def drain(self, keys: frozenset[str] | None = None) -> int:
@@ -162,9 +186,9 @@ class Service:
         for sub in self._subs:
             if keys is not None and sub.key not in keys:
                 continue
-            while (sample := sub.subscriber.try_recv()) is not None:
+            while sub.inbox:
                 handled += 1
-                self._dispatch(str(sample.key_expr), sample.payload.to_bytes(), sub)
+                self._dispatch(*sub.inbox.popleft(), sub)
         return handled
 
     def _dispatch(self, key: str, payload: bytes, sub: _Subscription) -> None:
@@ -212,6 +236,10 @@ class Service:
     def tick(self, now: float) -> None:
         """Periodic work of the service; called every loop turn with ``time.monotonic()``."""
 
+    def idle_wait_s(self, now: float) -> float:
+        """How long the loop may sleep when no message is waiting, before ``tick`` is due again (s)."""
+        return self.runtime.idle_wait_s
+
     def announce(self) -> None:
         """Declare the liveliness token: the service is wired and about to serve."""
         if self._token is None:
@@ -222,9 +250,13 @@ class Service:
         try:
             while not stop.is_set():
                 handled = self.poll()
-                self._guarded("tick", self.tick, time.monotonic())
+                now = time.monotonic()
+                self._guarded("tick", self.tick, now)
                 if not handled:
-                    time.sleep(self.runtime.idle_sleep_s)
+                    wait = self.idle_wait_s(now)
+                    if wait > 0.0:
+                        self._wake.wait(wait)  # an arrival meanwhile (even during the tick) ends it at once
+                    self._wake.clear()  # anything filed before this is handled by the next poll
         finally:
             self.shutdown()
 

@@ -323,6 +323,16 @@ class BridgeService(Service):
         if self.sim is not None:
             self._publish_rendered(wait=self._awaiting_obs is not None)
 
+    def idle_wait_s(self, now: float) -> float:
+        """Fast pacing: no sleep while the simulation steps, and until the policy's answer (or its time
+        out) while it waits for one; realtime: until the next control period is due."""
+        if self.config.pacing == "fast":
+            if self._awaiting_obs is None:
+                return 0.0
+            return max(self.config.fast_wait_s - (now - self._awaiting_since), 0.0)
+        due = self._wall0 + (self.core.robot.time - self._sim0) + self.config.core.dt
+        return min(max(due - now, 0.0), self.config.core.dt)
+
     def _policy_tick_due(self) -> bool:
         """Fast pacing: a policy holds authority and is due by the runtime's own rule (the executed steps
         of its last chunk have run out, or the arm rests): the simulation waits for its answer to this

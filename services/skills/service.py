@@ -3,6 +3,7 @@ stops to the bridge; progress on ``skills/status``. The logic is :class:`SkillEx
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,9 @@ class SkillsConfig(Frozen):
     library: str = str(LIBRARY_DIR)
     # A state older than this (s, robot clock) cannot give the TCP pose a skill starts from.
     max_state_age_s: float = 0.2
+    # An invocation can overtake the announcement of its own epoch on the way here: it waits this long
+    # for it (s) before it is refused.
+    mode_wait_s: float = 0.5
 
 
 class SkillsService(Service):
@@ -57,6 +61,7 @@ class SkillsService(Service):
         self.subscribe(self.keys.event_drop, DropEvent, handler=self._on_drop)
         self.subscribe(self.keys.robot_state, RobotState, handler=self._on_state, capacity=4)
         self.subscribe(self.keys.supervisor_mode, ModeAnnouncement, handler=self._on_mode)
+        self._mode_key = frozenset({self.keys.supervisor_mode})
 
     def _on_select(self, request: SkillSelectRequest) -> SkillSelection:
         choice = self.selector.select(request.instruction)
@@ -66,6 +71,7 @@ class SkillsService(Service):
     # --- invoke ------------------------------------------------------------------------------------
 
     def _on_invoke(self, request: SkillInvoke) -> SkillInvokeReply:
+        self._await_mode(request.epoch)
         refusal = self._refusal(request)
         if refusal:
             self.reject(self.keys.skills_invoke, "refused", refusal)
@@ -80,6 +86,12 @@ class SkillsService(Service):
         self._run = request
         self._perform(self.execution.start())
         return SkillInvokeReply(accepted=True, reason=f"{skill.name} {request.run}: {skill.waypoint_count} waypoints")
+
+    def _await_mode(self, epoch: int) -> None:
+        deadline = time.monotonic() + self.config.mode_wait_s
+        while (self.mode is None or self.mode.epoch < epoch) and time.monotonic() < deadline:
+            if not self.drain(self._mode_key):
+                time.sleep(0.001)
 
     def _refusal(self, request: SkillInvoke) -> str:
         if request.skill not in self.library:
