@@ -94,3 +94,30 @@ def test_the_supervisor_judges_the_region_on_the_robot_state_stream(session, cel
         assert supervisor.truth_log.region_reached
     finally:
         supervisor.close()
+
+
+def test_an_invocation_that_overtook_its_announcement_waits_for_it(session, cell, run_services):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from schemas.messages import ModeAnnouncement, SkillInvoke, SkillInvokeReply
+
+    (skills,) = run_services(SkillsService)
+    session.put(cell.keys.robot_state, codec.encode(robot_state()))
+    assert wait_until(lambda: skills.state is not None)
+
+    def invoke(epoch: int) -> SkillInvokeReply:
+        request = SkillInvoke(skill="ram_removal", episode_id="ep0001", epoch=epoch)
+        return query(session, cell.keys.skills_invoke, request, SkillInvokeReply, 5.0)
+
+    def announce(epoch: int) -> None:
+        session.put(cell.keys.supervisor_mode, codec.encode(ModeAnnouncement(
+            mode=Mode.SKILL, epoch=epoch, controller="skills", episode_id="ep0001", t=0.0)))
+
+    with ThreadPoolExecutor(1) as pool:
+        early = pool.submit(invoke, 3)  # its announcement is not there yet
+        assert wait_until(lambda: skills.counters.received >= 2, timeout=5.0)  # the state and the query
+        announce(3)
+        assert early.result().accepted
+        late = pool.submit(invoke, 7)  # and none comes: refused once the wait is over
+        reply = late.result()
+    assert not reply.accepted and "no authority" in reply.reason
