@@ -50,6 +50,9 @@ class ControlAuthority:
     supervisor_lost: bool = False
     orphan_announcements: int = 0
     rejections: Counter = field(default_factory=Counter)  # reason -> count of rejected commands
+    # The controller an announcement replaced, under its last epoch: its late stop or disarm is moot
+    # (the handover did both), neither refused nor applied.
+    replaced: tuple[str, int] | None = None
 
     def update_mode(self, mode: str, epoch: int, controller: str | None = None) -> bool:
         """Apply an announcement; False (and counted) when its epoch is not newer than the current one,
@@ -60,11 +63,18 @@ class ControlAuthority:
         if epoch <= self.epoch:
             self.stale_announcements += 1
             return False
+        previous = (self.controller, self.epoch)
         self.mode, self.epoch, self.lost = mode, epoch, ""
         self.estop_latched = mode == ESTOP_MODE
         commanding = mode in self.controllers  # idle, done, failed and estop name no one
         self.controller = (controller or self.controllers[mode]) if commanding else None
+        if previous[0] is not None and previous[0] != self.controller:
+            self.replaced = (previous[0], previous[1])
         return True
+
+    def superseded(self, source: str, epoch: int) -> bool:
+        """``source``'s command under ``epoch`` comes from the controller the last handover replaced."""
+        return self.replaced == (source, epoch)
 
     def service_lost(self, service: str) -> bool:
         """The liveliness of ``service`` disappeared: True when that withdrew someone's authority (the

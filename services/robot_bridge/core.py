@@ -148,6 +148,7 @@ class BridgeCore:
         self._publish_state_now = False
         self.released_while_armed = 0  # opening gripper commands that disarmed the drop monitor
         self.gripper_timeouts = 0  # gripper commands that never settled (gripper_settle_timeout_s)
+        self.superseded_commands = 0  # late stops and disarms of a replaced controller (moot, not refused)
 
     # --- commands ------------------------------------------------------------------------------
 
@@ -176,6 +177,12 @@ class BridgeCore:
         self._halt(controlled=False)
         self.watchdog.set_required(False, self.robot.time)
         return True
+
+    def _superseded(self, source: str, epoch: int) -> bool:
+        if self.authority.superseded(source, epoch):
+            self.superseded_commands += 1
+            return True
+        return False
 
     def _authorize(self, source: str, epoch: int) -> None:
         reason = self.authority.check(source, epoch)
@@ -241,13 +248,19 @@ class BridgeCore:
         self._command_gripper(cmd.position)
 
     def stop(self, cmd: StopCommand) -> None:
-        """A stop is always safe: accepted from the supervisor and from the current controller."""
+        """A stop is always safe: accepted from the supervisor and from the current controller. The
+        replaced controller's own stop (sent before it heard of the handover) is moot: the handover
+        stopped its motion, and the new controller's is not its to stop."""
+        if self._superseded(cmd.source, cmd.epoch):
+            return
         if cmd.source != "supervisor" and (reason := self.authority.check(cmd.source, cmd.epoch)) is not None:
             raise CommandRefused("no_authority", f"{cmd.source}@{cmd.epoch}: {reason}")
         self._halt(controlled=cmd.controlled)
         self.watchdog.set_required(False, self.robot.time)
 
     def drop_monitor(self, cmd: DropMonitorCommand) -> None:
+        if not cmd.armed and self._superseded(cmd.source, cmd.epoch):
+            return  # the handover disarmed it
         self._authorize(cmd.source, cmd.epoch)
         if cmd.armed:
             self.monitor.arm(self.robot.gripper_width())

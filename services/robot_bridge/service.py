@@ -485,6 +485,7 @@ class BridgeService(Service):
                 "obs_to_chunk_ms": percentiles(self.obs_to_chunk_ms),
                 "drop_monitor_armed": c.monitor.armed,
                 "released_while_armed": c.released_while_armed, "gripper_timeouts": c.gripper_timeouts,
+                "superseded_commands": c.superseded_commands,
                 "obs_seq": self._obs_seq, "obs_skipped": self.obs_skipped, "fault": c.fault,
                 "carry_failures": self.carry_failures,
                 **({"ur": self.ur.status(),

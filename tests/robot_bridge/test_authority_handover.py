@@ -1,10 +1,19 @@
 """Control changing hands stops what the previous controller set going: its path (a controlled stop,
 not run on until the next controller's first command) and the drop monitor it armed. The previous
-controller cannot do either itself: its stop and disarm carry the old epoch and are refused."""
+controller cannot do either itself: its stop and disarm carry the old epoch. They are moot, so
+neither refused (no refusal in the episode's report) nor applied (they are not the new controller's to stop)."""
 
 import pytest
 
-from schemas.messages import DropMonitorCommand, Mode, ModeAnnouncement, PathCommand, PathWaypoint, StopCommand
+from schemas.messages import (
+    DropMonitorCommand,
+    Mode,
+    ModeAnnouncement,
+    PathCommand,
+    PathWaypoint,
+    ServoChunk,
+    StopCommand,
+)
 from services.robot_bridge.core import BridgeCore, CommandRefused, CoreConfig
 from services.robot_bridge.motion import MotionLimits
 
@@ -45,8 +54,27 @@ def test_a_new_controller_or_none_stops_the_previous_ones_path_and_disarms_its_m
     assert not core.moving
     # a controlled stop from 0.1 m/s: millimetres further, not the 15 cm left of the path
     assert robot.tcp_pose()[0] - x_at_handover < 0.02
-    with pytest.raises(CommandRefused):  # the old controller's own stop would have been refused
-        core.stop(StopCommand(source="skills", epoch=1, reason="cancelled"))
+    # the old controller's own stop and disarm, sent before it heard of the handover, are moot: neither
+    # refused (they are no fault of anyone's) nor applied
+    core.stop(StopCommand(source="skills", epoch=1, reason="cancelled"))
+    core.drop_monitor(DropMonitorCommand(source="skills", epoch=1, armed=False))
+    assert core.superseded_commands == 2 and not core.authority.rejections
+    with pytest.raises(CommandRefused):  # but it may not arm the monitor again, nor command motion
+        core.drop_monitor(DropMonitorCommand(source="skills", epoch=1, armed=True))
+
+
+def test_the_replaced_controllers_late_stop_does_not_stop_the_new_controllers_motion():
+    core, robot = _carrying()
+    core.update_mode(ModeAnnouncement(mode=Mode.CORRECTOR, epoch=2, controller="corrector", t=0.5))
+    _run(core, 1.0)
+    core.servo(ServoChunk(source="corrector", epoch=2, obs_seq=1, dt=0.1,
+                          steps=[[0.0, 0.0, 0.002, 0.0, 0.0, 0.0, 0.0]] * 4))
+    _run(core, 0.1)
+    assert core.moving
+    core.stop(StopCommand(source="skills", epoch=1, reason="dropped"))
+    assert core.moving and core.superseded_commands == 1
+    with pytest.raises(CommandRefused):  # a stop from anyone else without authority is still refused
+        core.stop(StopCommand(source="planner", epoch=2, reason="?"))
 
 
 def test_the_same_controller_under_a_newer_epoch_keeps_its_motion():
