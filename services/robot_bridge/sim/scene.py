@@ -56,9 +56,10 @@ TABLE_SIZE = (0.6, 0.6, 0.1)  # half extents, m; the table top is the z = 0 plan
 # part knocked out at several m/s (mm per step) must not get past a thin slab's centre and tunnel.
 TABLE_CENTER = (0.15, -0.35)
 # The floor under the table: a part knocked off the table comes to rest there, out of the arm's reach,
-# as on a real cell. Drawn in no camera (geom group 4), so the cameras see what they always saw.
+# as on a real cell. Drawn in no camera (geom group 5: neither the visual, collision nor proxied groups),
+# so the cameras see what they always saw.
 FLOOR_Z = -0.75
-FLOOR_GROUP = 4
+FLOOR_GROUP = 5
 BOARD_CENTER = (0.10, -0.45)  # fixture board centre on the table, base frame
 BOARD_HALF = (0.25, 0.20)
 BOARD_THICKNESS = 0.012
