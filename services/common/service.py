@@ -174,9 +174,7 @@ class Service:
         handled = self.drain_liveliness() + self.drain()
         for q in self._queryables:
             while q.inbox:
-                # What arrived before the query is handled before it: a mode announcement sent just ahead
-                # of a request that depends on it (the supervisor's skill invocation).
-                handled += self.drain() + 1
+                handled += 1
                 self._answer(q.inbox.popleft(), q)
         return handled
 

@@ -63,13 +63,13 @@ class ControlAuthority:
         if epoch <= self.epoch:
             self.stale_announcements += 1
             return False
-        previous = (self.controller, self.epoch)
+        previous, previous_epoch = self.controller, self.epoch
         self.mode, self.epoch, self.lost = mode, epoch, ""
         self.estop_latched = mode == ESTOP_MODE
         commanding = mode in self.controllers  # idle, done, failed and estop name no one
         self.controller = (controller or self.controllers[mode]) if commanding else None
-        if previous[0] is not None and previous[0] != self.controller:
-            self.replaced = (previous[0], previous[1])
+        if previous is not None and previous != self.controller:
+            self.replaced = (previous, previous_epoch)
         return True
 
     def superseded(self, source: str, epoch: int) -> bool:
