@@ -38,10 +38,12 @@ bench: $(STAMP)
 
 # LeRobot's own dataset reader (PyPI lerobot-dataset), for tests/data/test_pipeline.py: its own venv, as it
 # needs torch with torchvision, and this machine's x86_64 torchvision wheels need torch's CUDA build (6 GB).
+# Its video decoder, torchcodec, loads FFmpeg's shared libraries: linked from PyAV's wheel into ffmpeg/.
 LEROBOT_VENV := .cache/lerobot-dataset-venv
 lerobot-venv:
 	test -x $(LEROBOT_VENV)/bin/python || $(PYTHON) -m venv $(LEROBOT_VENV)
-	$(LEROBOT_VENV)/bin/python -m pip install torch==2.14.1 torchvision==0.29.1 lerobot-dataset
+	$(LEROBOT_VENV)/bin/python -m pip install torch==2.14.1 torchvision==0.29.1 torchcodec==1.0.0 lerobot-dataset
+	$(LEROBOT_VENV)/bin/python vla/data/lerobot_reader.py --link-ffmpeg $(LEROBOT_VENV)/ffmpeg
 
 clean:
 	rm -rf $(VENV) run *.egg-info

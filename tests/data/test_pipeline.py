@@ -3,6 +3,7 @@ the independent reader lerobot-doctor (installed into .cache/lerobot-doctor-venv
 LeRobot's own reader (where ``make lerobot-venv`` installed it), and the RLDS export with TFDS."""
 
 import json
+import os
 import subprocess
 import venv
 from pathlib import Path
@@ -109,24 +110,30 @@ def test_export_passes_lerobot_doctor(pipeline, fmt):
     assert next(c for c in report["checks"] if c["name"].startswith("Video"))["severity"] == "PASS"
 
 
-LEROBOT_PYTHON = ROOT / ".cache" / "lerobot-dataset-venv" / "bin" / "python"
+LEROBOT_VENV = ROOT / ".cache" / "lerobot-dataset-venv"
+LEROBOT_PYTHON = LEROBOT_VENV / "bin" / "python"
 
 
 def test_export_reads_back_with_lerobots_own_reader(pipeline):
-    """LeRobot's ``LeRobotDataset`` (PyPI lerobot-dataset) on our v3.0 export. Its venv needs a torch and
-    torchvision pair, 6 GB here (the x86_64 torchvision wheels need torch's CUDA build): made by
-    ``make lerobot-venv``, not on every test run."""
+    """LeRobot's ``LeRobotDataset`` (PyPI lerobot-dataset) on our v3.0 export, its videos decoded by its
+    own decoder. Its venv needs a torch and torchvision pair, 6 GB here (the x86_64 torchvision wheels need
+    torch's CUDA build): made by ``make lerobot-venv``, not on every test run."""
+    version = "v3.0"
     if not LEROBOT_PYTHON.exists():
         pytest.skip("LeRobot's reader is not installed: `make lerobot-venv` (6 GB) to run this test")
+    if not (LEROBOT_VENV / "ffmpeg").is_dir():
+        pytest.skip("LeRobot's venv predates its video decoder: `make lerobot-venv` again to add it")
     tmp, _, built = pipeline
-    out = tmp / "lerobot-reader-v3.0"
-    export(str(tmp / "ds" / "planner_30hz"), "lerobot-v3.0", str(out))
+    out = tmp / f"lerobot-reader-{version}"
+    export(str(tmp / "ds" / "planner_30hz"), f"lerobot-{version}", str(out))
+    # torchcodec finds FFmpeg's shared libraries where `make lerobot-venv` linked them from PyAV's wheel
+    env = {**os.environ, "LD_LIBRARY_PATH": str(LEROBOT_VENV / "ffmpeg")}
     run = subprocess.run([str(LEROBOT_PYTHON), str(ROOT / "vla" / "data" / "lerobot_reader.py"), str(out)],
-                         capture_output=True, text=True, timeout=300)
+                         capture_output=True, text=True, timeout=300, env=env)
     assert run.returncode == 0, run.stderr[-2000:]
     got = json.loads(run.stdout.strip().splitlines()[-1])
     frames = built["planner_30hz"]["frames"]
-    assert got["codebase_version"] == "v3.0" and got["fps"] == 30
+    assert got["codebase_version"] == version and got["fps"] == 30
     assert got["total_frames"] == got["num_frames"] == frames and got["total_episodes"] == got["num_episodes"] == 1
     raw = read_episode(list_episodes(tmp / "raw")[0][1], images=False)
     assert got["tasks"] == {"0": raw.meta["instruction"]} and got["task_index"] == [0]
@@ -140,11 +147,14 @@ def test_export_reads_back_with_lerobots_own_reader(pipeline):
     assert got["action_sum"] == pytest.approx(float(np.sum(np.asarray(data.column("action").to_pylist()))), rel=1e-6)
     assert got["state_sum"] == pytest.approx(
         float(np.sum(np.asarray(data.column("observation.state").to_pylist()))), rel=1e-6)
-    if "item" in got:  # LeRobot's own video decoder could run: one frame with both cameras
-        assert got["item_task"] == raw.meta["instruction"]
-        assert all(got["item"][c][0] == 3 for c in cameras)
-    else:  # torchcodec without FFmpeg's libraries, and torchvision without VideoReader: only that
-        assert "VideoReader" in got["item_error"] or "torchcodec" in got["item_error"], got["item_error"]
+    # LeRobot's own decoder (torchcodec) on the first, middle and last frame: both cameras, the task, and
+    # the same pixels as PyAV's decode of the whole video (the frame LeRobot's timestamps picked)
+    assert "item_error" not in got, got["item_error"]
+    assert got["video_backend"] == "torchcodec" and got["item_task"] == raw.meta["instruction"]
+    assert got["item_index"] == sorted({0, frames // 2, frames - 1})
+    for camera in cameras:
+        assert got["item"][camera] == [3, *got["videos"][camera][0]["shape"][:2]]
+        assert got["item_max_abs_diff"][camera] < 0.5, got["item_max_abs_diff"]  # the same 8-bit pixels
 
 
 def test_export_rlds_reads_back_with_tensorflow_datasets(pipeline):
