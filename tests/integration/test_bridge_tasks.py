@@ -14,11 +14,11 @@ from selfvla.bus_client import query
 from .bridge_driver import HELD_OUT, bridge_driver, knock_out_is_reported, release_is_not_a_drop, run_task
 
 OFFSETS = [("cpu", 0.010, 0.0), ("cpu", 0.0, 0.010), ("cpu", -0.010, 0.0),  # (dx, dy) in the pre-grasp TCP frame
-           ("ram", 0.010, 0.0),  # along the slot: a finger lands on a latch tower
-           # y closes across the slot: the module tilts and jams. Placement 2 from +y: placed at 2, 2.5 and
-           # 3 mm, not at 3.5, 4 and 5 mm (since the bridge reads the gripper's width in the 2F-85's 0.33 mm
-           # counts, its close settles sooner); from -y not at 3 and 4 mm.
-           ("ram", 0.0, 0.004), ("ram", 0.0, -0.003)]
+           # y closes across the slot: the module tilts and jams. Placement 2, either side: placed at 3 mm,
+           # not at 3.5, 4, 5 and 6 mm (the same on placement 4 at 3, 4 and 5 mm). Along the slot fingers that
+           # close on a latch tower slide off it in the lift onto the module (placed from 10 to 28 mm off;
+           # tests/sim/test_reference_skills.py).
+           ("ram", 0.0, 0.004), ("ram", 0.0, -0.004)]
 
 
 @pytest.fixture

@@ -4,8 +4,9 @@ ones, and fail *physically* when started off the pre-grasp or when a step is ski
 import pytest
 
 from services.robot_bridge.sim import placements as PL
+from services.robot_bridge.sim.tasks.ram import TOWER_HALF_WIDTH
 
-from .episodes import approach, episode, resolved_waypoints, run_episode
+from .episodes import approach, episode, offset_pose, resolved_waypoints, run_episode
 from .executor import Executor
 
 MM = 1e-3
@@ -49,13 +50,28 @@ def test_cpu_fails_from_10mm_off(cell, dx, dy):
     assert not _success(truth)
 
 
-@pytest.mark.parametrize("dx, dy", [(10 * MM, 0.0), (0.0, 10 * MM)])
-def test_ram_fails_from_off_pregrasp(cell, dx, dy):
-    """10 mm along the slot lands a finger on a latch tower; 10 mm across closes on one side only.
-    (3 mm across still succeeds: the closing fingers push the compliant arm and centre on the module.)"""
-    truth = run_episode(cell, "ram", PL.paper8()[4], dx=dx, dy=dy)
+@pytest.mark.parametrize("dy", [10 * MM, -10 * MM])
+def test_ram_fails_from_off_pregrasp_across_the_slot(cell, dy):
+    """10 mm across the slot closes on one side only. (3 mm across still succeeds: the closing fingers
+    push the compliant arm and centre on the module; 3.5 mm jams it, tests/integration/test_bridge_tasks.py.)"""
+    truth = run_episode(cell, "ram", PL.paper8()[4], dy=dy)
     assert not truth["component_out_of_seat"] and not truth["component_placed"]
 
+
+def test_ram_fingers_closed_on_a_latch_tower_slide_off_it_onto_the_module(cell):
+    """10 mm along the slot the fingers close on a latch tower and stall at its width; the lift slides them
+    up off it, and a 2F-85 that holds its force and runs on at its speed closes on the module's end and
+    pulls it out: along the slot the skill needs no accuracy the towers do not give it."""
+    placement = PL.paper8()[4]
+    cell.reset("ram", placement)
+    ex = Executor(cell)
+    start = offset_pose(cell.pregrasp_pose(), dx=10 * MM)
+    approach(ex, start)
+    wps, pick, _ = resolved_waypoints(cell, placement, start)
+    ex.run(wps[:pick])  # down to the grasp, fingers closed
+    assert cell.pad_gap() > 2 * TOWER_HALF_WIDTH - 1 * MM and not cell.truth()["component_held"]
+    ex.run(wps[pick:])
+    assert _success(cell.truth()), cell.truth()
 
 def test_bracket_is_blocked_while_the_lever_is_locked(cell):
     placement = PL.paper8()[0]

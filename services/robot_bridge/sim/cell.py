@@ -21,7 +21,7 @@ from . import frames
 from .arm import ArmController
 from .config import SimConfig
 from .errors import SceneError, SimError
-from .gripper_echo import EchoConfig, GripperEcho
+from .gripper_echo import DriveConfig, EchoConfig, FingerDrive, GripperEcho
 from .placements import Placement
 from .render import COLLISION_GROUP, CameraRenderer, RenderThread
 from .render_proxy import add_render_proxies
@@ -145,6 +145,12 @@ class SimCell:
         # the echo's counts span the pad gap from fully open to the pads touching
         self.gripper_echo = GripperEcho(GripperCalibration(open_width_m=free_gaps[0], closed_width_m=0.0),
                                         EchoConfig(empty_gap_m=self.config.gripper_empty_width))
+        cfg = self.config
+        self._drive_config = DriveConfig(speed_ctrl_s=cfg.gripper_speed / free_gaps[0] * cfg.gripper_ctrl_max,
+                                         lead_ctrl=cfg.gripper_reference_lead)
+        self._finger_drive = FingerDrive(self._drive_config)
+        act = m.actuator(self._gripper_act)
+        self._fingers_ctrl_per_length = -float(act.biasprm[1]) / float(act.gainprm[0])  # where the servo rests
 
     # --- episode ---------------------------------------------------------------------------------
 
@@ -164,6 +170,7 @@ class SimCell:
         self._fail_every_grasp = False
         self._failure_pending = False
         self.gripper_echo = GripperEcho(self.gripper_echo.calibration, self.gripper_echo.config)
+        self._finger_drive = FingerDrive(self._drive_config)
         self.set_gripper(0.0)
         mujoco.mj_forward(self.model, self.data)
         self.step(int(round(SETTLE_TIME / self.config.timestep)))
@@ -186,6 +193,8 @@ class SimCell:
         for _ in range(n):
             self._arm.apply(self.data)
             self._apply_pushes()
+            fingers = self._fingers_ctrl_per_length * float(self.data.actuator_length[self._gripper_act])
+            self.data.ctrl[self._gripper_act] = self._finger_drive.step(self.config.timestep, fingers)
             mujoco.mj_step(self.model, self.data)
             self._update_gripper_echo()
 
@@ -246,7 +255,7 @@ class SimCell:
         if command < self._gripper_cmd:
             self._restore_grip()  # opening: a slip's lost grip ends with the grip
         self._gripper_cmd = command
-        self.data.ctrl[self._gripper_act] = command * self.config.gripper_ctrl_max
+        self._finger_drive.request(command * self.config.gripper_ctrl_max)
         self.gripper_echo.request(command, float(np.interp(command, *self._free_gaps)))
 
     def gripper_command(self) -> float:

@@ -40,7 +40,8 @@ class SimConfig(BaseModel):
     # Integral action (1/s) makes the arm stiff under contact loads, like a real UR's position control.
     # Below the servo's slow pole (~20/s, see above): s^2 + 20 s + 20 k, damping ratio ~0.7 at 10/s, so a
     # stop does not ring. At 5/s (damping 1) the arm gave way enough under contact that a RAM module
-    # started 3 mm across its slot no longer jammed (tests/integration/test_bridge_tasks.py).
+    # started 3 mm across its slot no longer jammed (measured before the 2F-85 drive below, with which it
+    # is placed from 3 mm and jams from 3.5: tests/integration/test_bridge_tasks.py).
     servo_integral_gain: float = Field(10.0, ge=0.0)
     # rad of ctrl offset at the Menagerie gains (100 N m on the big joints, 25 N m on the wrist); the
     # same torque at the scaled stiffness
@@ -54,6 +55,14 @@ class SimConfig(BaseModel):
 
     # Gripper.
     gripper_ctrl_max: float = Field(255.0, gt=0.0)  # actuator ctrl at command 1.0 (fully closed)
+    # The 2F-85's own drive (sim/gripper_echo.py FingerDrive): the fingers' reference moves at this pad
+    # gap speed (m/s; rSP 255, the bridge's setting, is 150 mm/s), at most gripper_reference_lead (ctrl
+    # units, 0.33 mm of gap each) ahead of the fingers, on the Menagerie finger servo made this much
+    # stiffer (same force limit): its force saturates within 0.5 mm of the reference, so a part is held
+    # with the full force at any width, and freed fingers move on at once.
+    gripper_speed: float = Field(0.15, gt=0.0)
+    gripper_reference_lead: float = Field(8.0, gt=0.0)
+    gripper_servo_stiffness_scale: float = Field(10.0, ge=1.0)
     gripper_empty_width: float = Field(0.0015, ge=0.0)  # m, pad gap below this = closed on nothing
     gripper_closed_command: float = Field(0.5, ge=0.0, le=1.0)  # commands above this count as "closing"
 

@@ -1,4 +1,14 @@
-"""What the simulated 2F-85 reports of its fingers, as the real one does (``ur/robotiq.py``): the position
+"""How the simulated 2F-85's own controller drives its fingers and what it reports of them, as the real
+one does (``ur/robotiq.py``).
+
+The drive (:class:`FingerDrive`): the real gripper moves its fingers toward the requested position at
+its speed setting (rSP 255: 150 mm/s) and, blocked by a part, pushes with its force setting until it is
+asked to move again; once the part slips out, the fingers go on at once. The simulated finger servo is
+a stiff position servo with a force limit whose reference moves at that speed and never leads the
+fingers by more than a little past what saturates the force (so a blocked finger holds the full force
+and a freed one moves on without first unwinding a reference that ran ahead).
+
+The report: the position
 echo gPO in counts (0 open .. 255 closed, quantised: 0.33 mm of pad gap per count) and gOBJ with the
 manual's semantics. The drop monitor and the grasp check see only these, never the exact geometric gap.
 
@@ -28,6 +38,34 @@ class EchoConfig:
     latch_band_counts: int = 2  # the fingers "moved on" once the echo leaves the stop by more than this
     at_position_counts: int = 2  # within this of the free-air position: at the requested position
     empty_gap_m: float = 0.0015  # pads closer than this: met at the end of the stroke, nothing between
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    speed_ctrl_s: float  # the reference's speed toward the request, in actuator ctrl units per s
+    lead_ctrl: float  # the reference leads the fingers by at most this (ctrl units)
+
+
+class FingerDrive:
+    """The reference (actuator ctrl) of the finger servo, one :meth:`step` per physics step."""
+
+    def __init__(self, config: DriveConfig, ctrl: float = 0.0):
+        self.config = config
+        self.reference = self.target = float(ctrl)
+
+    def request(self, ctrl: float) -> None:
+        self.target = float(ctrl)
+
+    def step(self, dt: float, fingers_ctrl: float) -> float:
+        """The reference after ``dt`` s, with the fingers at ``fingers_ctrl`` (their position in ctrl units)."""
+        cfg, span = self.config, self.config.speed_ctrl_s * dt
+        moved = self.reference + min(max(self.target - self.reference, -span), span)
+        if self.target >= self.reference:  # closing: at most the lead ahead of the fingers
+            moved = min(moved, fingers_ctrl + cfg.lead_ctrl)
+        else:
+            moved = max(moved, fingers_ctrl - cfg.lead_ctrl)
+        self.reference = moved
+        return moved
 
 
 class GripperEcho:

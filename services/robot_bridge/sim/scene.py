@@ -158,6 +158,9 @@ def _add_robot(scene: mujoco.MjSpec, config: SimConfig) -> None:
         actuator = scene.actuator(name)
         actuator.gainprm[0] *= config.servo_stiffness_scale
         actuator.biasprm[1] *= config.servo_stiffness_scale
+    fingers = scene.actuator(GRIPPER_ACTUATOR)  # a stiffer finger servo, same force limit and damping
+    fingers.gainprm[0] *= config.gripper_servo_stiffness_scale
+    fingers.biasprm[1] *= config.gripper_servo_stiffness_scale
     for name in LEFT_PADS + RIGHT_PADS:
         pad = scene.geom(name)
         pad.condim = config.pad_condim

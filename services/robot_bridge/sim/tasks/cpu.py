@@ -134,12 +134,16 @@ FAST = dict(speed=0.25, accel=2.0, blend=0.002)
 class CpuTask(Task):
     name = "cpu"
     component_body = "cpu"
-    # Measured (`python -m tests.sim.bench_sim --grid cpu --radius 3 --yaw 3`), on paper8 0, 3, 4, 7 and
-    # held-out test 1000, 1003, 1007, 1012: every start in {-3, 0, 3} mm (dx) x {-3, 0, 3} mm (dy) x
-    # {-3, 0, 3} deg, i.e. up to 4.2 mm off on the diagonals, and each of dx, dy = +-4.5 mm and
-    # yaw = +-4.5 deg alone succeeds: 264/264 (lever unlocked, bracket open, CPU out and in the tray).
-    # From 10 mm off (+-x, +-y) it fails: a pad lands on a corner post or on the CPU's top.
-    tolerance = PregraspTolerance(position_mm=3.0, yaw_deg=3.0)
+    # Measured with the 2F-85 drive (sim/gripper_echo.py; `python -m tests.sim.bench_sim --grid cpu
+    # --radius 2 --yaw 2`), on paper8 0, 3, 4, 7 and held-out test 1000, 1003, 1007, 1012: every start
+    # in {-2, 0, 2} mm (dx) x {-2, 0, 2} mm (dy) x {-2, 0, 2} deg (up to 2.8 mm off on the diagonals),
+    # each of dx = +-3 mm and yaw = +-3 deg alone, (0, +-2 mm, +-3 deg) and four (+-2, +-2 mm, +-3 deg)
+    # corners succeed: 312/312. From dy = +-2.5 mm (dy closes the fingers) it fails, 0/8: the pad that
+    # meets the CPU first pushes it before the other arrives,
+    # and the CPU leaves the fingers in the lift (it was caught again, turned, by the Menagerie finger
+    # servo's unrealistic 670 mm/s close: so it was measured to 4.5 mm before the drive). From 10 mm off
+    # (+-x, +-y) it fails: a pad lands on a corner post or on the CPU's top.
+    tolerance = PregraspTolerance(position_mm=2.0, yaw_deg=3.0)
 
     def build(self, spec: mujoco.MjSpec) -> None:
         socket = spec.worldbody.add_body(name="cpu_socket")

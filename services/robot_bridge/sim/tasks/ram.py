@@ -36,12 +36,12 @@ _BOX = mujoco.mjtGeom.mjGEOM_BOX
 
 MODULE_HALF = (0.018, 0.002, 0.015)  # m, half extents: length (x), thickness (y), height (z)
 MODULE_MASS = 0.02  # kg
-CLEARANCE = 0.00025  # m per side, across and along the slot: a grasp 3 mm across tilts the module into a jam
+CLEARANCE = 0.00025  # m per side, across and along the slot: a grasp 3.5 mm across tilts the module into a jam
 RAIL_HEIGHT = 0.012  # m: how deep the module sits in the slot
 RAIL_THICKNESS = 0.006
 RAIL_HALF_LENGTH = 0.026
 TOWER_THICKNESS = 0.006  # along the slot
-TOWER_HEIGHT = 0.026  # tall enough that fingers 10 mm off along the slot land on a tower
+TOWER_HEIGHT = 0.026  # tall enough that fingers 10 mm off along the slot close on a tower (and slide off it)
 TOWER_HALF_WIDTH = 0.0085  # across the slot
 SLOT_FRICTION = (1.0, 0.005, 0.0001)  # above the pads' 0.6-0.7: a one-sided push cannot drag it up
 
@@ -63,10 +63,12 @@ FAST = dict(speed=0.25, accel=2.0, blend=0.002)
 class RamTask(Task):
     name = "ram"
     component_body = "ram_module"
-    # Measured (tests/sim/bench_sim.py, paper8 1 and 5, test 1001): +-2 mm across the slot (3 mm jams),
-    # +-6 mm along it (8 mm lands a finger on a latch tower) and +-10 deg yaw each alone succeed, but
-    # combined: 11 of 12 runs at the (+-2 mm across, +-2 deg) corners succeed, about half at +-1.5 mm
-    # with +-3 deg (the pads meet the module's ends first and turn it in the tight slot).
+    # Measured with the 2F-85 drive (sim/gripper_echo.py; `python -m tests.sim.bench_sim --grid ram
+    # --radius 2 --yaw 2`, 8 placements): every single offset to 3 mm or 3 deg and every pair at 2 mm /
+    # 2 deg succeeds (8 of 8 each); at the eight corners with all three off, 44 of 64 (two corners 0 of 8,
+    # as with the Menagerie finger servo before it: the pads meet the module's ends first and turn it in
+    # the tight slot). Alone, 3 mm across succeeds and 3.5 mm jams; along the slot fingers that close on
+    # a latch tower slide off it in the lift onto the module (placed from 10 to 28 mm off).
     tolerance = PregraspTolerance(position_mm=2.0, yaw_deg=2.0)
 
     def build(self, spec: mujoco.MjSpec) -> None:
