@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from enum import Enum
-from typing import Annotated, Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal, get_args
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -362,6 +362,10 @@ class CarryFailure(Message):
     friction_scale: Annotated[float, Field(gt=0.0, le=1.0, allow_inf_nan=False)] = 1.0
 
 
+KnockOutPhase = Literal["any", "lift", "transport", "descent", "placement"]
+KNOCK_OUT_PHASES: tuple[str, ...] = get_args(KnockOutPhase)
+
+
 class EpisodeOptions(Message):
     """What a run request may ask of one episode besides task, mode and seed."""
 
@@ -373,7 +377,7 @@ class EpisodeOptions(Message):
     # Simulation only: a failure of the carry. "placement": the part pushed out past the fingertips
     # 10 cm into the transport (the same every time: for tests and latency benchmarks); lift, transport,
     # descent or any (of the three): a CarryFailure drawn from the episode's seed in that phase.
-    knock_out: Literal["placement", "lift", "transport", "descent", "any"] | None = None
+    knock_out: KnockOutPhase | None = None
     # Simulation only: the next grasp fails as the part leaves its seat, or every grasp does.
     grasp_failure: Literal["next", "every"] | None = None
     # End the episode at the planner's stop token (approach) or the corrector's (correction): all a

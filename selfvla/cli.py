@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 from schemas.errors import SelfVlaError
+from schemas.messages import KNOCK_OUT_PHASES
 
 
 def _cmd_up(args) -> int:
@@ -295,7 +296,7 @@ def _policy_arguments(p: argparse.ArgumentParser) -> None:
                    help="a failure of the carry in every episode (the corrector's recovery): a push of drawn "
                         "direction, speed, stroke and force, or a slip in the lift, at a drawn moment, from the "
                         "episode's seed (services/common/carry_failure.py)")
-    p.add_argument("--knock-out-phase", choices=["any", "lift", "transport", "descent", "placement"], default="any",
+    p.add_argument("--knock-out-phase", choices=KNOCK_OUT_PHASES, default="any",
                    help="with --knock-out: the carry's phase of the drawn failure; placement: the fixed push out "
                         "past the fingertips 10 cm into the transport (tests, latency benchmarks)")
     p.add_argument("--pacing", choices=["fast", "realtime"], default="fast")
@@ -440,7 +441,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--planner", choices=["scripted", "torch"], default="scripted",
                        help="`bench corrector`: the planner in front of it")
     bench.add_argument("--hz", type=int, choices=[10, 30], default=10, help="`bench corrector`: policy rate")
-    bench.add_argument("--knock-out-phase", choices=["any", "lift", "transport", "descent", "placement"],
+    bench.add_argument("--knock-out-phase", choices=KNOCK_OUT_PHASES,
                        default="any", help="`bench corrector`: the carry's phase of the drawn failure (placement: "
                                            "the fixed push out of the fingers in the transport)")
     bench.add_argument("--episodes", type=int, default=4, help="episodes for `bench loop` and `bench estop`")

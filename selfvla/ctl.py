@@ -7,7 +7,7 @@ import json
 import sys
 import time
 
-from schemas.messages import ControlReply, ControlRequest, EpisodeOptions, EpisodeReport
+from schemas.messages import KNOCK_OUT_PHASES, ControlReply, ControlRequest, EpisodeOptions, EpisodeReport
 from selfvla.bus_client import CellUnreachable, cell_status, query, tool_session
 from services.common.config import load_config
 
@@ -25,7 +25,11 @@ def build_parser(parser: argparse.ArgumentParser | None = None) -> argparse.Argu
     run.add_argument("--json", action="store_true")
     run.add_argument("--timeout", type=float, default=600.0, help="seconds to wait for the report")
     run.add_argument("--knock-out", action="store_true",
-                     help="simulation: knock the component out of the gripper during placement")
+                     help="simulation: a failure of the carry drawn from the episode's seed (as `selfvla eval "
+                          "--knock-out`)")
+    run.add_argument("--knock-out-phase", choices=KNOCK_OUT_PHASES, default="any",
+                     help="with --knock-out: the carry's phase of the drawn failure; placement: the fixed push "
+                          "out past the fingertips 10 cm into the transport")
     for name, text in (("abort", "controlled stop, episode failed"),
                        ("estop", "immediate stop; motion refused until reset"), ("reset", "leave estop")):
         p = sub.add_parser(name, help=text)
@@ -103,8 +107,13 @@ def start_episode(session, cell, task: str, mode: str = "selfvla", seed: int | N
         time.sleep(0.1)
 
 
+def run_options(args: argparse.Namespace) -> dict:
+    """The episode options of `selfvla-ctl run`: the drawn carry failure of --knock-out [--knock-out-phase]."""
+    return {"knock_out": args.knock_out_phase} if args.knock_out else {}
+
+
 def _run_episode(session, cell, args) -> int:
-    options = {"knock_out": "placement"} if getattr(args, "knock_out", False) else {}
+    options = run_options(args)
     reply = start_episode(session, cell, args.task, args.mode, args.seed, options)
     if not reply.ok:
         print(reply.model_dump_json() if args.json else f"refused: {reply.message}")

@@ -1,10 +1,12 @@
 """`selfvla demo` / `selfvla eval` options: the learned policies by default, and options that only one
-backend honours refused with the other instead of silently ignored."""
+backend honours refused with the other instead of silently ignored; `selfvla-ctl run`'s knock-out."""
 
 import pytest
 
 from schemas.errors import ConfigError
 from selfvla.cli import build_parser
+from selfvla.ctl import build_parser as ctl_parser
+from selfvla.ctl import run_options
 from selfvla.demo import policy_overrides
 
 
@@ -38,3 +40,11 @@ def test_a_carry_failure_is_an_episode_option_of_demo_and_eval(command):
     assert plain.knock_out is None and knocked.knock_out == "any"  # drawn, in any phase of the carry
     assert descent.knock_out == "descent" and fixed.knock_out == "placement"
     assert plain.split == knocked.split == "test"  # the held-out placements unless --split says otherwise
+
+
+def test_ctl_run_draws_the_carry_failure_of_its_phase_as_eval_does():
+    parser = ctl_parser()
+    assert run_options(parser.parse_args(["run", "--task", "ram"])) == {}
+    assert run_options(parser.parse_args(["run", "--task", "ram", "--knock-out"])) == {"knock_out": "any"}
+    args = parser.parse_args(["run", "--task", "cpu", "--knock-out", "--knock-out-phase", "descent"])
+    assert run_options(args) == {"knock_out": "descent"}

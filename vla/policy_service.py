@@ -123,13 +123,14 @@ def make_e2e_backend(role: str, config: PolicyServiceConfig):
 
 class PolicyService(Service):
     role: str = "policy"
+    stop_needs_held_part: bool = False  # the stop token counts only with a part in the gripper (vla.runtime)
 
     def __init__(self, session, cell: CellConfig):
         super().__init__(session, cell)
         self.config = cell.section(self.name, PolicyServiceConfig)
         self.backend = make_backend(self.role, self.config)
         self.workspace = cell_workspace(cell)  # the bridge's: chunks are kept inside it
-        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime, self.workspace)
+        self.runner = self._role_runner = self._runner(self.backend)
         e2e = make_e2e_backend(self.role, self.config)
         self._e2e_runner = ChunkRunner(e2e, self.config.runtime, self.workspace) if e2e is not None else None
         self.mode: ModeAnnouncement | None = None
@@ -188,7 +189,12 @@ class PolicyService(Service):
         self.backend = make_backend(self.role, self.config, mode.operator)
         if self._truth is not None:
             self.backend.observe_truth(self._truth)
-        self.runner = self._role_runner = ChunkRunner(self.backend, self.config.runtime, self.workspace)
+        self.runner = self._role_runner = self._runner(self.backend)
+
+    def _runner(self, backend) -> ChunkRunner:
+        # a privileged operator knows whether it holds the part: its stop on empty fingers is a give-up
+        held = self.stop_needs_held_part and not backend.needs_truth
+        return ChunkRunner(backend, self.config.runtime, self.workspace, held)
 
     def _on_truth(self, _key: str, truth: GroundTruth) -> None:
         self._truth = truth
@@ -222,6 +228,7 @@ class PolicyService(Service):
                 "checkpoint": self.config.checkpoint, "e2e_checkpoint": self.config.e2e_checkpoint,
                 "chunks_sent": self.chunks_sent, "clamped_steps": self.runner.clamped_steps,
                 "workspace_clipped_steps": self.runner.workspace_clipped_steps,
+                "withheld_stops": self.runner.withheld_stops,
                 "stopped": self.runner.stopped,
                 "mode": self.mode.mode.value if self.mode else None, "inference_ms": percentiles(self._infer_ms),
                 "episode": self._episode_id, "episode_inference_ms": percentiles(self._episode_infer_ms),

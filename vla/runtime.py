@@ -41,14 +41,21 @@ class Decision:
 
 
 class ChunkRunner:
-    def __init__(self, backend: PolicyBackend, config: RuntimeConfig, workspace: Workspace | None = None):
+    """``stop_needs_held_part``: the corrector's stop token says "regrasped"; it counts only while the
+    gripper reports a part held (gOBJ 2, what a real 2F-85 gives). A stop on empty fingers is withheld
+    (counted) and the policy goes on acting, instead of handing the skill a gripper with nothing in it."""
+
+    def __init__(self, backend: PolicyBackend, config: RuntimeConfig, workspace: Workspace | None = None,
+                 stop_needs_held_part: bool = False):
         self.backend = backend
         self.config = config
         self.workspace = workspace
+        self.stop_needs_held_part = stop_needs_held_part
         self._next_t = 0.0
         self.stopped = False
         self.clamped_steps = 0
         self.workspace_clipped_steps = 0
+        self.withheld_stops = 0
 
     @property
     def step_dt(self) -> float:
@@ -102,6 +109,10 @@ class ChunkRunner:
         decoded = decode_chunk(chunk, StopTokenConfig(self.config.stop_threshold))
         executable = self._inside(self._clamped(decoded.steps[: self.config.execute_steps]), obs.state.tcp_pose)
         if decoded.stopped and len(executable) == 0:
+            if self.stop_needs_held_part and not obs.state.object_detected:
+                self.withheld_stops += 1
+                self._next_t = obs.t  # ask again on the next observation
+                return Decision(None, False)
             self.stopped = True
             return Decision(None, True, decoded.stop_value)
         self._next_t = obs.t + len(executable) * self.step_dt

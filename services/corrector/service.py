@@ -6,3 +6,4 @@ from vla.policy_service import PolicyService
 class CorrectorService(PolicyService):
     name = "corrector"
     role = "corrector"
+    stop_needs_held_part = True  # its stop says "regrasped": not with empty fingers

@@ -65,3 +65,25 @@ def test_the_runtime_reads_the_workspace_the_bridge_enforces():
     raised = cell.with_overrides({"services": {"robot_bridge": {"core": {"workspace": {
         "min_xyz": [-0.5, -0.5, 0.3]}}}}})
     assert cell_workspace(raised).min_xyz == (-0.5, -0.5, 0.3)
+
+
+STOP_CHUNK = [[0.0] * 6 + [255.0]] * 4  # the stop token at the first step
+
+
+def test_a_stop_on_empty_fingers_is_withheld_when_the_stop_needs_a_held_part():
+    runner = ChunkRunner(FixedChunk(STOP_CHUNK), RuntimeConfig(), stop_needs_held_part=True)
+    runner.start("cpu", "remove the CPU", 0.0)
+    empty = observation_at([0.4, 0.0, 0.3])
+    assert not empty.state.object_detected
+    decision = runner.act(empty)
+    assert not decision.stop and decision.steps is None and not runner.stopped and runner.withheld_stops == 1
+    assert runner.due(empty)  # asked again on the next observation
+    held = empty.model_copy(update={"state": empty.state.model_copy(update={"object_detected": True})})
+    decision = runner.act(held)
+    assert decision.stop and runner.stopped and runner.withheld_stops == 1
+
+
+def test_a_planner_stop_needs_no_held_part():
+    runner = ChunkRunner(FixedChunk(STOP_CHUNK), RuntimeConfig())
+    runner.start("cpu", "remove the CPU", 0.0)
+    assert runner.act(observation_at([0.4, 0.0, 0.3])).stop and runner.stopped
