@@ -132,7 +132,7 @@ class PolicyService(Service):
         self.workspace = cell_workspace(cell)  # the bridge's: chunks are kept inside it
         self.runner = self._role_runner = self._runner(self.backend)
         e2e = make_e2e_backend(self.role, self.config)
-        self._e2e_runner = ChunkRunner(e2e, self.config.runtime, self.workspace) if e2e is not None else None
+        self._e2e_runner = self._runner(e2e) if e2e is not None else None
         self.mode: ModeAnnouncement | None = None
         self._truth: GroundTruth | None = None
         self._varied_episode = ""  # the episode whose operator variation the scripted backend runs

@@ -118,14 +118,13 @@ def test_export_reads_back_with_lerobots_own_reader(pipeline):
     """LeRobot's ``LeRobotDataset`` (PyPI lerobot-dataset) on our v3.0 export, its videos decoded by its
     own decoder. Its venv needs a torch and torchvision pair, 6 GB here (the x86_64 torchvision wheels need
     torch's CUDA build): made by ``make lerobot-venv``, not on every test run."""
-    version = "v3.0"
     if not LEROBOT_PYTHON.exists():
         pytest.skip("LeRobot's reader is not installed: `make lerobot-venv` (6 GB) to run this test")
     if not (LEROBOT_VENV / "ffmpeg").is_dir():
         pytest.skip("LeRobot's venv predates its video decoder: `make lerobot-venv` again to add it")
     tmp, _, built = pipeline
-    out = tmp / f"lerobot-reader-{version}"
-    export(str(tmp / "ds" / "planner_30hz"), f"lerobot-{version}", str(out))
+    out = tmp / "lerobot-reader-v3.0"
+    export(str(tmp / "ds" / "planner_30hz"), "lerobot-v3.0", str(out))
     # torchcodec finds FFmpeg's shared libraries where `make lerobot-venv` linked them from PyAV's wheel
     env = {**os.environ, "LD_LIBRARY_PATH": str(LEROBOT_VENV / "ffmpeg")}
     run = subprocess.run([str(LEROBOT_PYTHON), str(ROOT / "vla" / "data" / "lerobot_reader.py"), str(out)],
@@ -133,7 +132,7 @@ def test_export_reads_back_with_lerobots_own_reader(pipeline):
     assert run.returncode == 0, run.stderr[-2000:]
     got = json.loads(run.stdout.strip().splitlines()[-1])
     frames = built["planner_30hz"]["frames"]
-    assert got["codebase_version"] == version and got["fps"] == 30
+    assert got["codebase_version"] == "v3.0" and got["fps"] == 30
     assert got["total_frames"] == got["num_frames"] == frames and got["total_episodes"] == got["num_episodes"] == 1
     raw = read_episode(list_episodes(tmp / "raw")[0][1], images=False)
     assert got["tasks"] == {"0": raw.meta["instruction"]} and got["task_index"] == [0]

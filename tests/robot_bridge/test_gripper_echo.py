@@ -109,27 +109,27 @@ DRIVE = DriveConfig(speed_ctrl_s=450.0, lead_ctrl=8.0)
 
 
 def test_the_drive_moves_its_reference_at_the_speed_setting_to_the_request():
-    drive = FingerDrive(DRIVE)
+    drive = FingerDrive(DRIVE, DT)
     drive.request(255.0)
-    refs = [drive.step(DT, fingers_ctrl=drive.reference) for _ in range(400)]  # fingers that keep up
+    refs = [drive.step(fingers_ctrl=drive.reference) for _ in range(400)]  # fingers that keep up
     assert refs[0] == pytest.approx(450.0 * DT) and refs[99] == pytest.approx(100 * 450.0 * DT)
     assert refs[-1] == 255.0  # and stops there
     drive.request(0.0)
-    assert drive.step(DT, fingers_ctrl=255.0) == pytest.approx(255.0 - 450.0 * DT)
+    assert drive.step(fingers_ctrl=255.0) == pytest.approx(255.0 - 450.0 * DT)
 
 
 def test_blocked_fingers_hold_the_reference_a_lead_ahead_and_freed_ones_move_on_at_once():
-    drive = FingerDrive(DRIVE)
+    drive = FingerDrive(DRIVE, DT)
     drive.request(255.0)
     for _ in range(400):
-        drive.step(DT, fingers_ctrl=240.0)  # stopped on a part at 240
+        drive.step(fingers_ctrl=240.0)  # stopped on a part at 240
     assert drive.reference == pytest.approx(248.0)  # no wind-up to the request: the lead, then no further
     # the part slips out: the reference is already the lead ahead (the full force on the fingers at once),
     # stays at most that ahead while they move, and runs on at the speed setting once they keep up
-    assert drive.step(DT, fingers_ctrl=240.5) == pytest.approx(248.5)
-    assert drive.step(DT, fingers_ctrl=248.0) == pytest.approx(248.5 + 450.0 * DT)
+    assert drive.step(fingers_ctrl=240.5) == pytest.approx(248.5)
+    assert drive.step(fingers_ctrl=248.0) == pytest.approx(248.5 + 450.0 * DT)
     # opening is bounded the same way: fingers held closed do not let the reference run off
     drive.request(0.0)
     for _ in range(400):
-        drive.step(DT, fingers_ctrl=100.0)
+        drive.step(fingers_ctrl=100.0)
     assert drive.reference == pytest.approx(92.0)

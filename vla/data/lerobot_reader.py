@@ -29,12 +29,11 @@ def read(root: Path) -> dict:
     meta = LeRobotDatasetMetadata(repo_id, root=root)
     dataset = LeRobotDataset(repo_id, root=root)
     frames = dataset.hf_dataset.with_format(None)
-    tasks = {str(i): t for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)}
     out = {
         "codebase_version": meta.info["codebase_version"], "fps": meta.fps,
         "total_episodes": meta.total_episodes, "total_frames": meta.total_frames,
         "num_frames": dataset.num_frames, "num_episodes": dataset.num_episodes,
-        "tasks": tasks,
+        "tasks": {str(i): t for t, i in zip(meta.tasks.index, meta.tasks["task_index"], strict=True)},
         "video_keys": list(meta.video_keys), "camera_keys": list(meta.camera_keys),
         "stats": {k: {m: np.asarray(v).shape for m, v in s.items()} for k, s in meta.stats.items()},
         "action_sum": float(np.sum(np.asarray(frames["action"], dtype=float))),
@@ -44,7 +43,7 @@ def read(root: Path) -> dict:
     }
     videos, whole = {}, {}
     for key in meta.video_keys:
-        for path in sorted(p for p in (root / "videos").rglob("*.mp4") if key in p.parts):
+        for path in sorted((root / "videos" / key).rglob("*.mp4")):
             with av.open(str(path)) as container:
                 decoded = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
             whole.setdefault(key, []).extend(decoded)

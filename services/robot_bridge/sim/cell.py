@@ -146,9 +146,9 @@ class SimCell:
         self.gripper_echo = GripperEcho(GripperCalibration(open_width_m=free_gaps[0], closed_width_m=0.0),
                                         EchoConfig(empty_gap_m=self.config.gripper_empty_width))
         cfg = self.config
-        self._drive_config = DriveConfig(speed_ctrl_s=cfg.gripper_speed / free_gaps[0] * cfg.gripper_ctrl_max,
-                                         lead_ctrl=cfg.gripper_reference_lead)
-        self._finger_drive = FingerDrive(self._drive_config)
+        drive = DriveConfig(speed_ctrl_s=cfg.gripper_speed / free_gaps[0] * cfg.gripper_ctrl_max,
+                            lead_ctrl=cfg.gripper_reference_lead)
+        self._finger_drive = FingerDrive(drive, cfg.timestep)
         act = m.actuator(self._gripper_act)
         self._fingers_ctrl_per_length = -float(act.biasprm[1]) / float(act.gainprm[0])  # where the servo rests
 
@@ -170,7 +170,7 @@ class SimCell:
         self._fail_every_grasp = False
         self._failure_pending = False
         self.gripper_echo = GripperEcho(self.gripper_echo.calibration, self.gripper_echo.config)
-        self._finger_drive = FingerDrive(self._drive_config)
+        self._finger_drive.reset()
         self.set_gripper(0.0)
         mujoco.mj_forward(self.model, self.data)
         self.step(int(round(SETTLE_TIME / self.config.timestep)))
@@ -194,7 +194,7 @@ class SimCell:
             self._arm.apply(self.data)
             self._apply_pushes()
             fingers = self._fingers_ctrl_per_length * float(self.data.actuator_length[self._gripper_act])
-            self.data.ctrl[self._gripper_act] = self._finger_drive.step(self.config.timestep, fingers)
+            self.data.ctrl[self._gripper_act] = self._finger_drive.step(fingers)
             mujoco.mj_step(self.model, self.data)
             self._update_gripper_echo()
 

@@ -47,23 +47,27 @@ class DriveConfig:
 
 
 class FingerDrive:
-    """The reference (actuator ctrl) of the finger servo, one :meth:`step` per physics step."""
+    """The reference (actuator ctrl) of the finger servo, one :meth:`step` per physics step of ``dt`` s."""
 
-    def __init__(self, config: DriveConfig, ctrl: float = 0.0):
+    def __init__(self, config: DriveConfig, dt: float):
         self.config = config
+        self._span = config.speed_ctrl_s * dt  # the most the reference moves in one step
+        self.reset()
+
+    def reset(self, ctrl: float = 0.0) -> None:
         self.reference = self.target = float(ctrl)
 
     def request(self, ctrl: float) -> None:
         self.target = float(ctrl)
 
-    def step(self, dt: float, fingers_ctrl: float) -> float:
-        """The reference after ``dt`` s, with the fingers at ``fingers_ctrl`` (their position in ctrl units)."""
-        cfg, span = self.config, self.config.speed_ctrl_s * dt
+    def step(self, fingers_ctrl: float) -> float:
+        """The reference after one step, with the fingers at ``fingers_ctrl`` (their position in ctrl units)."""
+        span, lead = self._span, self.config.lead_ctrl
         moved = self.reference + min(max(self.target - self.reference, -span), span)
         if self.target >= self.reference:  # closing: at most the lead ahead of the fingers
-            moved = min(moved, fingers_ctrl + cfg.lead_ctrl)
+            moved = min(moved, fingers_ctrl + lead)
         else:
-            moved = max(moved, fingers_ctrl - cfg.lead_ctrl)
+            moved = max(moved, fingers_ctrl - lead)
         self.reference = moved
         return moved
 

@@ -139,10 +139,10 @@ class CpuTask(Task):
     # in {-2, 0, 2} mm (dx) x {-2, 0, 2} mm (dy) x {-2, 0, 2} deg (up to 2.8 mm off on the diagonals),
     # each of dx = +-3 mm and yaw = +-3 deg alone, (0, +-2 mm, +-3 deg) and four (+-2, +-2 mm, +-3 deg)
     # corners succeed: 312/312. From dy = +-2.5 mm (dy closes the fingers) it fails, 0/8: the pad that
-    # meets the CPU first pushes it before the other arrives,
-    # and the CPU leaves the fingers in the lift (it was caught again, turned, by the Menagerie finger
-    # servo's unrealistic 670 mm/s close: so it was measured to 4.5 mm before the drive). From 10 mm off
-    # (+-x, +-y) it fails: a pad lands on a corner post or on the CPU's top.
+    # meets the CPU first pushes it before the other arrives, and the CPU leaves the fingers in the lift
+    # (it was caught again, turned, by the Menagerie finger servo's unrealistic 670 mm/s close: so it was
+    # measured to 4.5 mm before the drive). From 10 mm off (+-x, +-y) it fails: a pad lands on a corner
+    # post or on the CPU's top.
     tolerance = PregraspTolerance(position_mm=2.0, yaw_deg=3.0)
 
     def build(self, spec: mujoco.MjSpec) -> None:
