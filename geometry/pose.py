@@ -6,6 +6,8 @@ Shapes: a pose is (6,), a rotation vector (3,), a rotation matrix (3, 3), a homo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _SMALL_ANGLE = 1e-9
@@ -13,14 +15,15 @@ _SMALL_ANGLE = 1e-9
 
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues' formula: rotation vector (3,) -> rotation matrix (3, 3)."""
-    rotvec = np.asarray(rotvec, dtype=float)
-    angle = float(np.linalg.norm(rotvec))
+    x, y, z = np.asarray(rotvec, dtype=float).tolist()  # Python floats: this runs in every control period
+    angle = math.sqrt(x * x + y * y + z * z)
     if angle < _SMALL_ANGLE:
-        k = _skew(rotvec)
-        return np.eye(3) + k
-    axis = rotvec / angle
-    k = _skew(axis)
-    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * (k @ k)
+        return np.array([[1.0, -z, y], [z, 1.0, -x], [-y, x, 1.0]])
+    x, y, z = x / angle, y / angle, z / angle
+    s, c = math.sin(angle), 1.0 - math.cos(angle)  # R = I + s K + c K^2, K^2 = k k^T - I
+    return np.array([[1.0 + c * (x * x - 1.0), c * x * y - s * z, c * x * z + s * y],
+                     [c * x * y + s * z, 1.0 + c * (y * y - 1.0), c * y * z - s * x],
+                     [c * x * z - s * y, c * y * z + s * x, 1.0 + c * (z * z - 1.0)]])
 
 
 def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
@@ -30,34 +33,36 @@ def matrix_to_rotvec(matrix: np.ndarray) -> np.ndarray:
 
 def matrix_to_quat(matrix: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) -> unit quaternion (4,) as ``[w, x, y, z]`` with w >= 0."""
-    m = np.asarray(matrix, dtype=float)
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(matrix, dtype=float).tolist()
+    trace = m00 + m11 + m22
     if trace > 0.0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        q = np.array([0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s])
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = np.array([(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s])
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = np.array([(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s])
+        s = 2.0 * math.sqrt(trace + 1.0)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
     else:
-        s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = np.array([(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s])
-    q /= np.linalg.norm(q)
-    return q if q[0] >= 0.0 else -q
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0.0:
+        n = -n
+    return np.array([q[0] / n, q[1] / n, q[2] / n, q[3] / n])
 
 
 def quat_to_rotvec(quat: np.ndarray) -> np.ndarray:
     """Unit quaternion ``[w, x, y, z]`` -> rotation vector (3,) with angle in [0, pi]."""
-    q = np.asarray(quat, dtype=float)
-    if q[0] < 0.0:
-        q = -q
-    sin_half = float(np.linalg.norm(q[1:]))
+    w, x, y, z = np.asarray(quat, dtype=float).tolist()
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    sin_half = math.sqrt(x * x + y * y + z * z)
     if sin_half < _SMALL_ANGLE:
-        return 2.0 * q[1:]
-    angle = 2.0 * np.arctan2(sin_half, q[0])
-    return q[1:] / sin_half * angle
+        return np.array([2.0 * x, 2.0 * y, 2.0 * z])
+    k = 2.0 * math.atan2(sin_half, w) / sin_half
+    return np.array([x * k, y * k, z * k])
 
 
 def rotvec_to_quat(rotvec: np.ndarray) -> np.ndarray:
@@ -90,7 +95,9 @@ def compose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def inverse(pose: np.ndarray) -> np.ndarray:
-    return matrix_to_pose(np.linalg.inv(pose_to_matrix(pose)))
+    pose = np.asarray(pose, dtype=float)
+    rt = rotvec_to_matrix(pose[3:6]).T
+    return np.concatenate([-(rt @ pose[:3]), matrix_to_rotvec(rt)])
 
 
 def relative(base: np.ndarray, target: np.ndarray) -> np.ndarray:
@@ -138,7 +145,3 @@ def interpolate(a: np.ndarray, b: np.ndarray, t: float) -> np.ndarray:
     a = np.asarray(a, dtype=float)
     b = np.asarray(b, dtype=float)
     return np.concatenate([a[:3] + (b[:3] - a[:3]) * t, slerp_rotvec(a[3:6], b[3:6], t)])
-
-
-def _skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])

@@ -62,8 +62,9 @@ class ControllerBackend(RobotBackend, Protocol):
 
 
 class CoreConfig(Frozen):
-    # Physics/control period of the executor (s); equals the sim timestep.
-    dt: float = 0.002
+    # Control period (s): one setpoint of the executor per period, 250 Hz as on the UR5e (deploy/config/ur.yaml);
+    # the simulation runs it as whole physics steps (2 ms each), interpolating the servo's reference between.
+    dt: float = 0.004
     # Robot state publication rate (Hz).
     state_hz: float = 100.0
     # Observation (images) publication rate (Hz).
@@ -130,7 +131,8 @@ class BridgeCore:
         self.watchdog = CommandWatchdog(WatchdogConfig(config.watchdog_s))
         self._state_seq = self._drop_seq = self._progress_seq = 0
         self._step_count = 0
-        self._state_every = max(1, round(1.0 / (config.state_hz * config.dt)))
+        self._state_period = 1.0 / config.state_hz  # on the robot clock: 100 Hz whether or not a period divides it
+        self._next_state_t = 0.0
         self._monitor_every = max(1, round(1.0 / (config.drop_monitor_hz * config.dt)))
         self._obs_period = 1.0 / config.obs_hz
         self._next_obs_t = 0.0
@@ -273,7 +275,7 @@ class BridgeCore:
         self.monitor.disarm()
         self.watchdog.set_required(False, self.robot.time)
         self._path_id, self._settle, self._controller_path = None, None, None
-        self._next_obs_t = self.robot.time
+        self._next_obs_t = self._next_state_t = self.robot.time
 
     def _check_workspace(self, xyz) -> None:
         if not self.config.workspace.contains(xyz):
@@ -316,7 +318,10 @@ class BridgeCore:
             out.drop = self._check_drop()
         elif self.monitor.armed:
             self.monitor.observe(self.robot.gripper_width())
-        if self._step_count % self._state_every == 0 or self._publish_state_now:
+        state_due = self.robot.time + 1e-9 >= self._next_state_t
+        if state_due:
+            self._next_state_t = max(self._next_state_t + self._state_period, self.robot.time)
+        if state_due or self._publish_state_now:
             self._publish_state_now = False
             out.state = self.state()
         if self.robot.time + 1e-9 >= self._next_obs_t:

@@ -29,9 +29,14 @@ class DropMonitorConfig:
     # by the gripper while the fingers stay where they stopped on the part, so one tick without it is a
     # slip: the fingers moved on.
     use_object_flag: bool = True
+    # ...once the fingers also closed this far below the held width (m): a part that leaves them lets them
+    # close at their speed (150 mm/s: 1 mm in under 7 ms), one still between them does not. A part pushed
+    # up between the pads (held on its edge, pressed on the tray floor before the release) moves the
+    # fingers by less, either way, and loses the flag for a moment: not a drop.
+    object_lost_closure: float = 0.001
 
     def __post_init__(self) -> None:
-        for name in ("period", "width_threshold", "empty_width"):
+        for name in ("period", "width_threshold", "empty_width", "object_lost_closure"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise DropMonitorError(f"{name} must be finite and positive, got {value!r}")
@@ -120,7 +125,7 @@ class DropMonitor:
             return DropReason.EMPTY
         if low < self._held - self.config.width_threshold:
             return DropReason.WIDTH
-        if self.config.use_object_flag and not object_detected:
+        if self.config.use_object_flag and not object_detected and low <= self._held - self.config.object_lost_closure:
             return DropReason.OBJECT_LOST
         return None
 

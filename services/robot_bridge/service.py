@@ -69,8 +69,9 @@ class BridgeConfig(Frozen):
     fast_obs_every: int = Field(1, ge=1)
     # A command stamped with an epoch newer than the last announcement seen waits this long for it (s).
     future_epoch_hold_s: float = 0.2
-    # Most physics steps one loop turn may take to catch up with the wall clock (realtime pacing).
-    max_catchup_steps: int = 50
+    # Most control periods one loop turn runs (100 ms of robot time): to catch up with the wall clock in
+    # realtime pacing; in fast pacing, between two looks at the bus.
+    max_catchup_steps: int = 25
     # Ground-truth publication rate (Hz; simulation only, on its own key).
     truth_hz: float = 10.0
     # A knock-out "at placement" fires once the TCP has carried the part this far (m, horizontally) from
@@ -106,6 +107,7 @@ class BridgeService(Service):
         if self.config.backend == "sim":
             from services.robot_bridge.sim.setup import make_sim
             self.sim = make_sim(self.config.sim, self.config.task, self.config.split, self.config.seed)
+            self.sim.set_control_period(self.config.core.dt)
             robot = self.sim
         else:
             robot = self.ur = self._connect_ur()

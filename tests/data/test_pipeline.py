@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from selfvla.record import RecordConfig, record
+from services.robot_bridge.service import BridgeConfig
 from tests.tiny import tiny_cell
 from vla.data.build import STOP_FRAMES
 from vla.data.cli import build, export
@@ -56,8 +57,10 @@ def test_recording_is_resumable_and_labelled(pipeline):
     assert ep.meta["fps"] == 30.0 and ep.meta["frames"] == len(ep) > 100
     assert ep.frames["phase"][0] == PHASES.index("approach")
     assert set(np.unique(ep.frames["phase"])) >= {PHASES.index("approach"), PHASES.index("skill")}
-    dt = np.diff(ep.frames["t"])  # 30 Hz on the 2 ms physics grid: 32 or 34 ms, 1/30 s on average
-    assert np.all(np.abs(dt - 1 / 30.0) <= 0.002 + 1e-9) and abs(dt.mean() - 1 / 30.0) < 1e-3
+    # 30 Hz on the bridge's control grid (4 ms: 32 or 36 ms), 1/30 s on average
+    period = TINY_CELL.section("robot_bridge", BridgeConfig).core.dt
+    dt = np.diff(ep.frames["t"])
+    assert np.all(np.abs(dt - 1 / 30.0) <= period + 1e-9) and abs(dt.mean() - 1 / 30.0) < 1e-3
     assert len(ep.images["wrist"]) == len(ep.images["side"]) == len(ep)
     assert np.all((ep.frames["action"][:, 6] >= 0) & (ep.frames["action"][:, 6] <= 1))
 

@@ -25,8 +25,20 @@ def test_empty_width_and_object_flag():
     m.arm(0.0035)
     assert feed(m, [0.0005])[0].reason is DropReason.EMPTY
     m.arm(0.040)
-    events = feed(m, [0.040] * 3, [True, True, False])  # the latched flag lost, the width steady
+    # the latched flag lost and the fingers closed 1.2 mm (a slip, before the 3 mm width threshold)
+    events = feed(m, [0.040, 0.040, 0.0388], [True, True, False])
     assert events[:2] == [None, None] and events[2].reason is DropReason.OBJECT_LOST
+
+
+def test_flag_lost_while_the_part_stays_between_the_pads_is_no_drop():
+    # A part held on its edge pressed on the tray floor before the release slides up between the pads:
+    # the fingers shift by a fraction of a millimetre either way and the flag is lost for a moment.
+    m = DropMonitor()
+    m.arm(0.0054)
+    events = feed(m, [0.0054, 0.0050, 0.0057, 0.0057], [True, False, False, True])
+    assert events == [None] * 4
+    m.observe(0.0043)  # ...until the fingers close on after it, between two ticks
+    assert m.update(4 * PERIOD, 0.0047, False).reason is DropReason.OBJECT_LOST
 
 
 def test_arm_captures_last_width_and_rearm_fires_again():
@@ -71,9 +83,9 @@ def test_the_latched_object_flag_lost_fires_at_the_next_tick():
     monitor = DropMonitor(DropMonitorConfig())
     monitor.arm(0.04)
     assert monitor.update(0.00, 0.04, True) is None
-    event = monitor.update(0.02, 0.04, False)  # gOBJ left 2: the fingers moved on
+    event = monitor.update(0.02, 0.0388, False)  # gOBJ left 2: the fingers moved on, closing
     assert event is not None and event.reason is DropReason.OBJECT_LOST
-    assert monitor.update(0.04, 0.04, False) is None  # once per arming
+    assert monitor.update(0.04, 0.0388, False) is None  # once per arming
     flagless = DropMonitor(DropMonitorConfig(use_object_flag=False))
     flagless.arm(0.04)
     assert flagless.update(0.0, 0.04, False) is None

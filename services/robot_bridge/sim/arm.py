@@ -6,9 +6,12 @@ position servos with velocity feed-forward. Gravity is cancelled on the arm bodi
 The joint servo is the MuJoCo position actuator (PD, ``kp`` and ``kv`` per joint; the scene stiffens
 the Menagerie gains by ``servo_stiffness_scale``, see :mod:`.scene`) plus velocity feed-forward in its
 ctrl and a clamped integral of the position error. A target is a setpoint for the coming control period,
-as a UR's ``servoj``/``servoL`` target is: when the caller stops sending them (a stop, an estop, a dead
-stream), the servo does what a UR's ``servoStop`` does: it decelerates from the last commanded joint
-velocity along the same joint-space direction at a bounded rate and then holds still.
+as a UR's ``servoj``/``servoL`` target is: a period of several physics steps moves the servo's reference
+on from the target at its joint velocity, step by step (as a UR's controller interpolates between its
+setpoints), so the arm sees a smooth reference whatever the period. When the caller stops sending
+targets (a stop, an estop, a dead stream), the servo does what a UR's ``servoStop`` does: it decelerates
+from the last commanded joint velocity along the same joint-space direction at a bounded rate and then
+holds still.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ class ArmController:
         self._config = config
         self._dt = float(model.opt.timestep)
         self._ik_data = mujoco.MjData(model)  # scratch state for IK; never stepped
-        self._kinematics_q = np.full(6, np.nan)  # the joints self._ik_data's kinematics were computed for
+        self._kinematics_q = b""  # the joints (bytes of the float64 array) self._ik_data's kinematics are for
         self._site = model.site(TCP_SITE).id
         self._site_body = int(model.site_bodyid[self._site])
         local = model.site_quat[self._site]
@@ -78,6 +81,7 @@ class ArmController:
         self._integral = np.zeros(N_ARM)  # (6,) rad of ctrl offset
         self._last_time: float | None = None
         self._fresh = False  # a target was set since the last control period began
+        self._substep = 0  # physics steps the servo has run on the current target
         self._stop_decel = np.zeros(N_ARM)  # (6,) rad/s^2 of the stream-end stop under way
         self._stop_steps = 0  # physics steps left in it
         # IK scratch buffers.
@@ -123,7 +127,7 @@ class ArmController:
         q, ok = self.solve(np.asarray(pose, dtype=float), self.q_target)
         if not ok:
             return False
-        step = float(np.max(np.abs(q - self.q_target)))
+        step = float(np.abs(q - self.q_target).max())
         since = None if self._last_time is None else now - self._last_time
         streaming = since is not None and 0.0 < since <= _STREAM_GAP_PERIODS * self._dt
         limit = self._config.max_joint_speed
@@ -135,7 +139,7 @@ class ArmController:
             qd = self._joint_velocity(q, np.asarray(velocity, dtype=float))
         else:
             qd = (q - self.q_target) / since if streaming else np.zeros(N_ARM)
-        if not jump and float(np.max(np.abs(qd))) > limit:
+        if not jump and float(np.abs(qd).max()) > limit:
             return False  # near a singularity: the TCP's velocity needs joints faster than the arm's
         self.qd_target = qd
         self.q_target = q
@@ -146,6 +150,7 @@ class ArmController:
     def _refresh(self) -> None:
         self._fresh = True
         self._stop_steps = 0
+        self._substep = 0
 
     # --- the servo -------------------------------------------------------------------------------
 
@@ -159,6 +164,9 @@ class ArmController:
             return
         if self._stop_steps > 0 or not self.qd_target.any():
             return
+        if self._substep > 1:  # the stop starts from the reference the servo last ran on, not the target
+            self.q_target = self.q_target + ((self._substep - 1) * self._dt) * self.qd_target
+        self._substep = 0
         cfg = self._config
         tool_speed = float(np.linalg.norm(self._jacobian(self.q_target)[:3] @ self.qd_target))
         duration = max(tool_speed / cfg.servo_stop_decel,
@@ -170,7 +178,8 @@ class ArmController:
     def apply(self, data: mujoco.MjData) -> None:
         """Servo targets into ctrl: ``ctrl = q + (kv/kp) * qdot`` turns the PD into tracking of both;
         a clamped integral of the position error removes the steady deflection under contact loads.
-        During a stream-end stop the target decelerates by one physics step first."""
+        The reference is the target moved on at its velocity by the steps already run on it; during a
+        stream-end stop the target itself decelerates by one physics step first."""
         dt = self._dt
         if self._stop_steps > 0:
             self._stop_steps -= 1
@@ -180,14 +189,21 @@ class ArmController:
             else:
                 self.q_target += dt * self.qd_target - (0.5 * dt * dt) * self._stop_decel
                 self.qd_target = self.qd_target - dt * self._stop_decel
-            np.clip(self.q_target, self._lower, self._upper, out=self.q_target)
+            self.q_target.clip(self._lower, self._upper, out=self.q_target)
+            reference = self.q_target
+        elif self._substep and self.qd_target.any():
+            reference = self.q_target + (self._substep * dt) * self.qd_target
+            self._substep += 1
+        else:
+            reference = self.q_target
+            self._substep += 1
         cfg = self._config
         error = self._servo_error
-        np.subtract(self.q_target, data.qpos[self._qsel], out=error)
+        np.subtract(reference, data.qpos[self._qsel], out=error)
         error *= cfg.servo_integral_gain * dt
         self._integral += error
-        np.clip(self._integral, -self._integral_limit, self._integral_limit, out=self._integral)
-        data.ctrl[self._asel] = self.q_target + self._velocity_gain * self.qd_target + self._integral
+        self._integral.clip(-self._integral_limit, self._integral_limit, out=self._integral)
+        data.ctrl[self._asel] = reference + self._velocity_gain * self.qd_target + self._integral
 
     @property
     def stopping(self) -> bool:
@@ -221,9 +237,9 @@ class ArmController:
             err[:] = (ex, ey, ez, rx, ry, rz)
             self._fill_jacobian()
             dq = jac.T @ np.linalg.solve(jac @ jac.T + self._damping, err)
-            np.clip(dq, -cfg.ik_max_step, cfg.ik_max_step, out=dq)
+            dq.clip(-cfg.ik_max_step, cfg.ik_max_step, out=dq)
             q += dq
-            np.clip(q, self._lower, self._upper, out=q)
+            q.clip(self._lower, self._upper, out=q)
         return q_start, False
 
     def tcp_pose(self, q: np.ndarray) -> np.ndarray:
@@ -241,11 +257,12 @@ class ArmController:
         data.qvel[self._dofs] = 0.0
 
     def _kinematics(self, q: np.ndarray) -> None:
-        if np.array_equal(q, self._kinematics_q):
+        key = q.tobytes()
+        if key == self._kinematics_q:
             return  # e.g. the Jacobian at the pose IK just converged at
         self._ik_data.qpos[self._qsel] = q
         mujoco.mj_kinematics(self._model, self._ik_data)
-        self._kinematics_q[:] = q
+        self._kinematics_q = key
 
     def _tcp_quat(self) -> tuple[float, float, float, float]:
         """Orientation of the TCP site (w, x, y, z) from the last kinematics pass."""

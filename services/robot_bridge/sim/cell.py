@@ -102,12 +102,17 @@ class SimCell:
         for task in self._tasks.values():
             task.bind(self.model)
         self._arm = ArmController(self.model, self.config)
+        self._period_steps = 1
         self._gripper_act = self.model.actuator(GRIPPER_ACTUATOR).id
         self._gripper_driver_dof = self.model.joint(GRIPPER_DRIVER_JOINT).dofadr[0]
         self._gap_adr = self.model.sensor(PAD_GAP_SENSOR).adr[0]
         self._tcp = self.model.site(TCP_SITE).id
         self._left_pads = {self.model.geom(n).id for n in LEFT_PADS}
         self._right_pads = {self.model.geom(n).id for n in RIGHT_PADS}
+        # per geom id: a pad of either finger, a geom of the current task's component (set at reset)
+        self._left_pad_geom = np.isin(np.arange(self.model.ngeom), sorted(self._left_pads))
+        self._right_pad_geom = np.isin(np.arange(self.model.ngeom), sorted(self._right_pads))
+        self._component_geom = np.zeros(self.model.ngeom, dtype=bool)
         self._renderer = CameraRenderer(self.model, (WRIST_CAMERA, SIDE_CAMERA))
         self._render_thread: RenderThread | None = None
         home, ok = self._arm.solve(HOME_TCP, _SEED_Q)
@@ -125,6 +130,7 @@ class SimCell:
         self._fail_every_grasp = False  # induce_grasp_failure(every=True): every close fails
         self._failure_pending = False  # the close happened: push the component out once it leaves its seat
         self._failure_pushes = 0  # pushes made for the pending induced failure
+        self._failure_free_steps = 0  # consecutive steps since its last push without a pad on the part
         self._failure_close_z = 0.0  # component height at that close
         self._failure_from_seat = True  # closed on it in its seat
         self._robot_root = self.model.body_rootid[self.model.site_bodyid[self._tcp]]
@@ -161,6 +167,8 @@ class SimCell:
         for name, t in self._tasks.items():
             t.place(self.model, self.data, placement if name == task else None)
         self._task, self._placement = self._tasks[task], placement
+        self._pregrasp = self._task.pregrasp_pose(placement)
+        self._component_geom = np.isin(np.arange(self.model.ngeom), sorted(self._task.component_geoms))
         self._arm.set_state(self.data, self.home_q)
         self._arm.hold(self.home_q)
         self._pushes.clear()
@@ -187,8 +195,20 @@ class SimCell:
     def placement(self) -> Placement | None:
         return self._placement
 
-    def step(self, n: int = 1) -> None:
-        """``n`` physics steps: one control period for the targets set before it."""
+    def set_control_period(self, period_s: float) -> None:
+        """The control period of whoever sets the targets (the bridge's), a whole number of physics steps:
+        what :meth:`step` runs by default."""
+        steps = round(period_s / self.config.timestep)
+        if steps < 1 or abs(steps * self.config.timestep - period_s) > 1e-9:
+            raise SimError(f"control period {period_s} s is not a whole number of {self.config.timestep} s "
+                           "physics steps")
+        self._period_steps = steps
+
+    def step(self, n: int | None = None) -> None:
+        """One control period for the targets set before it: ``n`` physics steps, by default the control
+        period's (:meth:`set_control_period`; one physics step unless set)."""
+        if n is None:
+            n = self._period_steps
         self._arm.begin_period()
         for _ in range(n):
             self._arm.apply(self.data)
@@ -249,7 +269,7 @@ class SimCell:
         command = float(np.clip(command, 0.0, 1.0))
         if (self._fail_next_grasp or self._fail_every_grasp) and command >= self.config.gripper_closed_command:
             self._fail_next_grasp = False
-            self._failure_pending, self._failure_pushes = True, 0
+            self._failure_pending, self._failure_pushes, self._failure_free_steps = True, 0, 0
             self._failure_close_z = self._component_z()
             self._failure_from_seat = not self._task.out_of_seat(self.data)
         if command < self._gripper_cmd:
@@ -284,7 +304,7 @@ class SimCell:
     def pregrasp_pose(self) -> np.ndarray:
         if self._placement is None:
             raise SimError("reset() first")
-        return self._task.pregrasp_pose(self._placement)
+        return self._pregrasp.copy()
 
     def grasp_pose(self) -> np.ndarray:
         """TCP pose (6,) that grasps the active component where it lies now (privileged: for the
@@ -406,14 +426,13 @@ class SimCell:
         return self._gripper_table
 
     def _grasp_contacts(self) -> GraspContacts:
-        comp = self._task.component_geoms
-        contacts = GraspContacts()
-        for c in self.data.contact[: self.data.ncon]:
-            pair = {int(c.geom1), int(c.geom2)}
-            if pair & comp:
-                contacts.left |= bool(pair & self._left_pads)
-                contacts.right |= bool(pair & self._right_pads)
-        return contacts
+        ncon = self.data.ncon
+        if not ncon:
+            return GraspContacts()
+        g1, g2 = self.data.contact.geom[:ncon].T
+        on_component = self._component_geom[g1] | self._component_geom[g2]
+        return GraspContacts(left=bool(np.any(on_component & (self._left_pad_geom[g1] | self._left_pad_geom[g2]))),
+                             right=bool(np.any(on_component & (self._right_pad_geom[g1] | self._right_pad_geom[g2]))))
 
     # --- cameras ---------------------------------------------------------------------------------
 
@@ -497,15 +516,19 @@ class SimCell:
 
     def _apply_pushes(self) -> None:
         if self._failure_pushes and not self._pushes and self._failure_pending:
-            held = self._grasp_contacts()
-            if not (held.left and held.right):
-                self._failure_pending = False  # out of the fingers: the induced failure happened
+            # Out of the fingers once no pad has touched it for a few steps: a part pushed through the pads
+            # loses one pad's contact, or both for a step, and may still be held.
+            touched = self._grasp_contacts()
+            self._failure_free_steps = 0 if (touched.left or touched.right) else self._failure_free_steps + 1
+            if self._failure_free_steps >= _POKE_FREE_STEPS:
+                self._failure_pending = False  # the induced failure happened
         if self._failure_due():
             # An induced failure must fail: a regrasp can hold harder than the skill's grasp in the seat,
             # and a part pushed against the board may stay in the fingers; then it is pushed again
             # FAILURE_LIFT higher, at most MAX_FAILURE_PUSHES times.
             self._failure_pushes += 1
             self._failure_pending = self._failure_pushes < MAX_FAILURE_PUSHES
+            self._failure_free_steps = 0
             self._failure_from_seat = False
             self._failure_close_z = self._component_z()
             self.knock_out(force_n=INDUCED_FAILURE_FORCE_SCALE * self.config.knock_out_force)
