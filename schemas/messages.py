@@ -429,6 +429,7 @@ class StopError(Message):
     angle_deg: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
     tolerance_mm: Annotated[float, Field(ge=0.0, allow_inf_nan=False)]  # the task's horizontal tolerance
     tolerance_deg: Annotated[float, Field(ge=0.0, allow_inf_nan=False)] | None = None  # and its angle's
+    height_mm: Annotated[float, Field(allow_inf_nan=False)] | None = None  # signed: above the pre-grasp pose > 0
 
 
 # Why a failed episode failed (services/supervisor/report.py, failure_category): the same for both modes.

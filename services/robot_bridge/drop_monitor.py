@@ -29,11 +29,12 @@ class DropMonitorConfig:
     # by the gripper while the fingers stay where they stopped on the part, so one tick without it is a
     # slip: the fingers moved on.
     use_object_flag: bool = True
-    # ...once the fingers also closed this far below the held width (m): a part that leaves them lets them
-    # close at their speed (150 mm/s: 1 mm in under 7 ms), one still between them does not. A part pushed
-    # up between the pads (held on its edge, pressed on the tray floor before the release) moves the
-    # fingers by less, either way, and loses the flag for a moment: not a drop.
-    object_lost_closure: float = 0.001
+    # ...once the fingers also closed this far below the held width (m; three echo counts of 0.33 mm, one
+    # past the gripper's latch band): a part that leaves them lets them close on at their speed, one still
+    # between them does not. A part pushed up between the pads (held on its edge, pressed on the tray
+    # floor before the release) shifts them by up to two counts, either way, and loses the flag for a
+    # moment: not a drop. It costs a tick now and then (contact lost -> event p50 +8 ms, README).
+    object_lost_closure: float = 0.0009
 
     def __post_init__(self) -> None:
         for name in ("period", "width_threshold", "empty_width", "object_lost_closure"):

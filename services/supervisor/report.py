@@ -117,7 +117,8 @@ class TruthLog:
             self.stop_error = StopError(
                 distance_mm=round(float(np.linalg.norm(tcp[:3] - target[:3])) * 1000.0, 3),
                 horizontal_mm=round(float(np.linalg.norm(tcp[:2] - target[:2])) * 1000.0, 3),
-                angle_deg=round(angle, 3), tolerance_mm=round(tolerance_m * 1000.0, 3),
+                height_mm=round(float(tcp[2] - target[2]) * 1000.0, 3), angle_deg=round(angle, 3),
+                tolerance_mm=round(tolerance_m * 1000.0, 3),
                 tolerance_deg=None if tolerance_rad is None else round(float(np.rad2deg(tolerance_rad)), 3))
 
     def in_region(self, tcp_pose: Sequence[float], pregrasp_pose: Sequence[float], tolerance_m: float,
