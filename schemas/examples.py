@@ -46,7 +46,8 @@ def servo_chunk(steps: int = 16) -> m.ServoChunk:
 
 def all_examples() -> list[m.Message]:
     wp = m.PathWaypoint(pose=HOME_POSE, speed=0.1, accel=0.5, blend=0.002, gripper=1.0)
-    stop_error = m.StopError(distance_mm=1.4, horizontal_mm=0.9, height_mm=-1.1, angle_deg=0.6, tolerance_mm=3.0, tolerance_deg=3.0)
+    stop_error = m.StopError(distance_mm=1.4, horizontal_mm=0.9, height_mm=-1.1, angle_deg=0.6, tolerance_mm=3.0,
+                             tolerance_deg=3.0)
     report = m.EpisodeReport(
         episode_id="ep-1", task="cpu", mode="selfvla", planner="scripted", corrector="scripted", seed=3,
         approaching=True, disassembly=True, final_success=True, duration_s=42.0, ended_because="placed",
