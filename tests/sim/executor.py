@@ -29,7 +29,8 @@ class Executor:
 
     def __init__(self, cell: SimCell, limits: MotionLimits | None = None):
         self.cell = cell
-        self.core = BridgeCore(CoreConfig(dt=cell.config.timestep), cell, limits or MotionLimits())
+        self.core = BridgeCore(CoreConfig(), cell, limits or MotionLimits())  # the bridge's control period
+        cell.set_control_period(self.core.config.dt)
         self.core.reset_robot()
         self.core.update_mode(ModeAnnouncement(mode=Mode.SKILL, epoch=1, controller="skills", t=cell.time))
         self._paths = 0

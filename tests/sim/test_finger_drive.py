@@ -24,7 +24,7 @@ def test_free_fingers_close_and_open_at_the_speed_setting(cell):
         cell.set_gripper(command)
         gaps = []
         for _ in range(500):  # 1 s
-            cell.step()
+            cell.step(1)
             gaps.append(cell.pad_gap())
         speed = np.abs(np.diff(gaps)) / cell.config.timestep
         assert speed.max() == pytest.approx(SPEED_SETTING, rel=0.15)
@@ -50,15 +50,15 @@ def _carried(cell, task: str) -> Executor:
 
 @pytest.mark.parametrize("task", ["ram", "cpu"])
 def test_a_held_part_gets_the_full_force_and_its_loss_shows_in_the_echo_within_milliseconds(cell, task):
-    ex = _carried(cell, task)
+    _carried(cell, task)
     act = cell.model.actuator(GRIPPER_ACTUATOR).id
     assert cell.truth()["component_held"] and cell.gripper_echo.object_status == ObjectStatus.STOPPED_CLOSING
     # the RAM module is held 3.3 mm wide, the CPU 40 mm: both with the force limit, as the 2F-85 holds
     assert abs(cell.data.actuator_force[act]) == pytest.approx(cell.model.actuator_forcerange[act][1], rel=0.02)
     cell.knock_out()
     last_contact = shown = None
-    for _ in range(250):  # 0.5 s
-        ex.hold(cell.config.timestep)
+    for _ in range(250):  # 0.5 s, physics step by physics step (the echo's own rate), the arm holding still
+        cell.step(1)
         pads = cell._grasp_contacts()
         if pads.left or pads.right:
             last_contact = cell.time

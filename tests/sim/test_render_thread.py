@@ -20,7 +20,7 @@ def test_frames_show_the_captured_instant_in_order_while_physics_steps_on():
             expected.append({c: cell.render(c, 96, 96) for c in ("wrist", "side")})
             cell.render_async(("frame", k), 96, 96)
             for _ in range(25):
-                cell.step()
+                cell.step(1)
         frames = cell.rendered(wait=True)
         assert [payload for payload, _ in frames] == [("frame", k) for k in range(4)]
         for (_, images), want in zip(frames, expected, strict=True):

@@ -6,9 +6,10 @@ position servos with velocity feed-forward. Gravity is cancelled on the arm bodi
 The joint servo is the MuJoCo position actuator (PD, ``kp`` and ``kv`` per joint; the scene stiffens
 the Menagerie gains by ``servo_stiffness_scale``, see :mod:`.scene`) plus velocity feed-forward in its
 ctrl and a clamped integral of the position error. A target is a setpoint for the coming control period,
-as a UR's ``servoj``/``servoL`` target is: a period of several physics steps moves the servo's reference
-on from the target at its joint velocity, step by step (as a UR's controller interpolates between its
-setpoints), so the arm sees a smooth reference whatever the period. When the caller stops sending
+as a UR's ``servoj``/``servoL`` target is, reached at the period's end: over a period of several physics
+steps the servo's reference comes up to the target along the target's joint velocity, step by step (as
+a UR's controller interpolates toward its setpoint over ``servoj``'s time), so a stream of 4 ms setpoints
+gives the servo the references a stream of 2 ms ones would. When the caller stops sending
 targets (a stop, an estop, a dead stream), the servo does what a UR's ``servoStop`` does: it decelerates
 from the last commanded joint velocity along the same joint-space direction at a bounded rate and then
 holds still.
@@ -81,7 +82,8 @@ class ArmController:
         self._integral = np.zeros(N_ARM)  # (6,) rad of ctrl offset
         self._last_time: float | None = None
         self._fresh = False  # a target was set since the last control period began
-        self._substep = 0  # physics steps the servo has run on the current target
+        self._period_steps = 1  # physics steps of the control period under way
+        self._substep = 0  # physics steps of it the servo has run
         self._stop_decel = np.zeros(N_ARM)  # (6,) rad/s^2 of the stream-end stop under way
         self._stop_steps = 0  # physics steps left in it
         # IK scratch buffers.
@@ -154,19 +156,18 @@ class ArmController:
 
     # --- the servo -------------------------------------------------------------------------------
 
-    def begin_period(self) -> None:
-        """A control period starts (``SimCell.step``). Without a fresh target since the last one, the
-        stream has ended: stop from the last commanded joint velocity (a UR's ``servoStop``), all joints
-        together so the arm keeps its direction, at the tool's ``servo_stop_decel`` (m/s^2) and at
-        most ``servo_stop_joint_decel`` (rad/s^2) on any joint, then hold there."""
+    def begin_period(self, steps: int = 1) -> None:
+        """A control period of ``steps`` physics steps starts (``SimCell.step``). Without a fresh target
+        since the last one, the stream has ended: stop from the last commanded joint velocity (a UR's
+        ``servoStop``), all joints together so the arm keeps its direction, at the tool's
+        ``servo_stop_decel`` (m/s^2) and at most ``servo_stop_joint_decel`` (rad/s^2) on any joint, then
+        hold there."""
+        self._period_steps, self._substep = steps, 0
         if self._fresh:
             self._fresh = False
             return
         if self._stop_steps > 0 or not self.qd_target.any():
             return
-        if self._substep > 1:  # the stop starts from the reference the servo last ran on, not the target
-            self.q_target = self.q_target + ((self._substep - 1) * self._dt) * self.qd_target
-        self._substep = 0
         cfg = self._config
         tool_speed = float(np.linalg.norm(self._jacobian(self.q_target)[:3] @ self.qd_target))
         duration = max(tool_speed / cfg.servo_stop_decel,
@@ -178,8 +179,9 @@ class ArmController:
     def apply(self, data: mujoco.MjData) -> None:
         """Servo targets into ctrl: ``ctrl = q + (kv/kp) * qdot`` turns the PD into tracking of both;
         a clamped integral of the position error removes the steady deflection under contact loads.
-        The reference is the target moved on at its velocity by the steps already run on it; during a
-        stream-end stop the target itself decelerates by one physics step first."""
+        The reference is the target less its velocity times the physics steps left in the period (the
+        target at the period's last step); during a stream-end stop the target itself decelerates by one
+        physics step first."""
         dt = self._dt
         if self._stop_steps > 0:
             self._stop_steps -= 1
@@ -191,12 +193,10 @@ class ArmController:
                 self.qd_target = self.qd_target - dt * self._stop_decel
             self.q_target.clip(self._lower, self._upper, out=self.q_target)
             reference = self.q_target
-        elif self._substep and self.qd_target.any():
-            reference = self.q_target + (self._substep * dt) * self.qd_target
-            self._substep += 1
         else:
-            reference = self.q_target
-            self._substep += 1
+            left = self._period_steps - 1 - self._substep
+            reference = self.q_target - (left * dt) * self.qd_target if left > 0 else self.q_target
+        self._substep += 1
         cfg = self._config
         error = self._servo_error
         np.subtract(reference, data.qpos[self._qsel], out=error)

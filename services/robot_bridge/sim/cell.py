@@ -209,7 +209,7 @@ class SimCell:
         period's (:meth:`set_control_period`; one physics step unless set)."""
         if n is None:
             n = self._period_steps
-        self._arm.begin_period()
+        self._arm.begin_period(n)
         for _ in range(n):
             self._arm.apply(self.data)
             self._apply_pushes()
