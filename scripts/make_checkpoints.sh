@@ -33,12 +33,6 @@ $B/selfvla record --task ram --episodes 110 --placements random $FINE_YAW --stop
 # full demonstrations, half with an induced grasp failure and its correction
 $B/selfvla record --task ram --episodes 40 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/ram_full" --cells "$CELLS"
 $B/selfvla record --task cpu --episodes 16 --placements random --noise-mm 1 --failure-share 0.5 --seed 3 --out "$W/raw/cpu_full" --cells "$CELLS"
-# corrections: every episode fails, in turn at pick-up (the grasp fails as the part leaves its seat) and
-# in the transport (knocked out of the fingers onto the board), and ends at the corrector's stop token
-CORRECTIONS="--placements random --noise-mm 1 --failure-share 1 --failure-kind mixed --stop-after correction"
-$B/selfvla record --task ram --episodes 100 $CORRECTIONS --seed 201 --out "$W/raw/ram_corr" --cells "$CELLS"
-$B/selfvla record --task cpu --episodes 60 $CORRECTIONS --seed 201 --out "$W/raw/cpu_corr" --cells "$CELLS"
-$B/selfvla record --task cpu --episodes 30 $CORRECTIONS --seed 202 --out "$W/raw/cpu_corr2" --cells "$CELLS"
 
 $B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W"/raw/{cpu,ram}_yawkick "$W"/raw/{ram,cpu}_full \
     "$W"/raw/{ram,cpu}_fineyaw "$W"/raw/ram_fineyaw2 --kinds planner --hz 10 --out "$W/built"
@@ -49,13 +43,26 @@ $B/selfvla dataset build --raw "$W"/raw/ram_approach "$W"/raw/{cpu,ram}_kick "$W
 $B/selfvla record --task ram --episodes 60 --placements random --noise-mm 2 $KICKS --failure-share 0.5 --failure-kind mixed --seed 301 --out "$W/raw/ram_e2e" --cells "$CELLS"
 $B/selfvla record --task cpu --episodes 60 --placements random --noise-mm 2 $KICKS --failure-share 0.5 --failure-kind mixed --seed 302 --out "$W/raw/cpu_e2e" --cells "$CELLS"
 $B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_e2e --kinds e2e --out "$W/built"
-$B/selfvla dataset build --raw "$W"/raw/{ram,cpu}_full "$W"/raw/{ram,cpu}_corr "$W"/raw/cpu_corr2 --kinds corrector --hz 10 --out "$W/built"
+# corrections of drawn carry failures (services/common/carry_failure.py: pushes in the lift, transport or
+# descent, slips in the lift) and pick-up failures, observations at 10 Hz, ending at the corrector's stop
+# token; the 10 Hz corrector learns from these alone (998 segments). Recorded in sessions 15-16: the first
+# four and ram_carry2 with the Menagerie finger servo, ram_carry3 with the 2F-85's own drive, all with the
+# 2 ms control period; rerun, they record with the code as it is.
+CARRY="--placements random --noise-mm 1 --failure-share 1 --stop-after correction --obs-hz 10"
+$B/selfvla record --task ram --episodes 100 $CARRY --failure-kind carry --seed 311 --out "$W/raw/ram_carry" --cells "$CELLS"
+$B/selfvla record --task cpu --episodes 80 $CARRY --failure-kind carry --seed 312 --out "$W/raw/cpu_carry" --cells "$CELLS"
+$B/selfvla record --task ram --episodes 30 $CARRY --failure-kind pickup --seed 313 --out "$W/raw/ram_pickup" --cells "$CELLS"
+$B/selfvla record --task cpu --episodes 30 $CARRY --failure-kind pickup --seed 314 --out "$W/raw/cpu_pickup" --cells "$CELLS"
+$B/selfvla record --task ram --episodes 178 $CARRY --failure-kind carry --seed 321 --out "$W/raw/ram_carry2" --cells "$CELLS"
+$B/selfvla record --task ram --episodes 353 $CARRY --failure-kind carry --seed 331 --out "$W/raw/ram_carry3" --cells "$CELLS"
+$B/selfvla dataset build --raw "$W"/raw/ram_carry{,2,3} "$W"/raw/cpu_carry "$W"/raw/{ram,cpu}_pickup --kinds corrector --hz 10 --out "$W/built"
 
 $B/selfvla train --role planner --hz 10 --data "$W/built/planner_10hz" --steps 5000 --threads 2 --seed 0 --image-size 96 \
     --wrist-crop 0.5 0.64 0.42 --out vla/checkpoints/planner_10hz.pt
-$B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 3000 --threads 2 --seed 0 --image-size 96 \
+$B/selfvla train --role corrector --hz 10 --data "$W/built/corrector_10hz" --steps 4000 --threads 2 --seed 0 --image-size 96 \
     --wrist-crop 0.5 0.64 0.42 --out vla/checkpoints/corrector_10hz.pt
-# the budget of the planner and the corrector together (5000 + 3000 steps), their views (96x96 + wrist crop)
+# the budget the planner and the corrector had together when it was trained (5000 + 3000 steps), their
+# views (96x96 + wrist crop)
 $B/selfvla train --role e2e --hz 10 --data "$W/built/e2e_10hz" --steps 8000 --threads 2 --seed 0 --image-size 96 \
     --wrist-crop 0.5 0.64 0.42 --out vla/checkpoints/e2e_10hz.pt
 
