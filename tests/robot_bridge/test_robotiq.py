@@ -425,6 +425,12 @@ def test_sim_gripper_closing_on_nothing_ends_at_position_near_closed(serve, conn
                 if sample.object_status == ObjectStatus.AT_POSITION:
                     break
         assert sample.object_status == ObjectStatus.AT_POSITION, f"gOBJ {sample.object_status} after 2 s sim"
+        # A poll reads POS before OBJ, one request each (as the URCap is read), and the sim steps between
+        # the two: the echo is judged on the next poll, read wholly after the flag.
+        flagged_at, wait_until = sample.t, time.monotonic() + 10.0
+        while (sample := client.latest()).t <= flagged_at and time.monotonic() < wait_until:
+            time.sleep(0.005)
+        assert sample.t > flagged_at, "no poll after the flag within 10 s"
         assert sample.position_counts >= 250
         assert ObjectStatus.STOPPED_CLOSING not in seen and ObjectStatus.MOVING in seen
         assert sim.gripper_width() < 0.003
