@@ -446,7 +446,8 @@ class SimCell:
         """Capture both cameras now and render them on the render thread (started on first use);
         ``rendered`` hands the images back with ``payload``."""
         if self._render_thread is None:
-            self._render_thread = RenderThread(self.model, (WRIST_CAMERA, SIDE_CAMERA), self.config.render_mode)
+            self._render_thread = RenderThread(self.model, (WRIST_CAMERA, SIDE_CAMERA), self.config.render_mode,
+                                               cull=self.config.render_frustum_cull)
         self._render_thread.submit(self.data, width or self.config.image_width, height or self.config.image_height,
                                    payload)
 

@@ -70,6 +70,7 @@ class SimConfig(BaseModel):
     image_width: int = Field(256, ge=16)  # default render width (pixels)
     image_height: int = Field(256, ge=16)  # default render height (pixels)
     render_mode: RenderMode = "collision"  # collision geoms only (fast) or visual meshes
+    render_frustum_cull: bool = True  # leave each camera's unseen geoms out of its frame (same pixels, faster)
     # Collision meshes of at least render_proxy_min_faces faces are drawn from a copy simplified on a
     # grid of render_proxy_cell_m (m): the 2F-85's base and mount, 56k triangles, at 1 mm within 0.9 mm
     # of their shape and 14k triangles. Physics keeps the originals. 0 draws the originals.

@@ -46,12 +46,57 @@ def _scene_option(mode: RenderMode) -> mujoco.MjvOption:
     return option
 
 
+def outside_frustum(corners: np.ndarray, cam_pos: np.ndarray, cam_xmat: np.ndarray, fovy_deg: float,
+                    aspect: float, near: float, far: float) -> np.ndarray:
+    """Which boxes, given by their world ``corners`` (n, 8, 3), lie wholly outside a MuJoCo camera's
+    view frustum (all eight corners beyond one of its six planes): the camera at ``cam_pos`` with axes
+    ``cam_xmat`` (x right, y up, looking along -z), vertical field of view ``fovy_deg``, width/height
+    ``aspect``, clip planes ``near`` and ``far`` (m)."""
+    rel = (corners - cam_pos) @ cam_xmat.reshape(3, 3)  # camera frame
+    x, y, depth = rel[..., 0], rel[..., 1], -rel[..., 2]
+    ty = float(np.tan(np.radians(fovy_deg) / 2.0))
+    tx = ty * aspect
+    beyond = (depth < near, depth > far, x > tx * depth, -x > tx * depth, y > ty * depth, -y > ty * depth)
+    return np.logical_or.reduce([b.all(axis=1) for b in beyond])
+
+
+_BOX_CORNERS = np.array([[sx, sy, sz] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0) for sz in (-1.0, 1.0)])
+
+
+class FrustumCull:
+    """The geoms wholly outside a camera's view, left out of its scene. They would draw no pixel (no
+    shadows or reflections are rendered), but the CPU rasteriser transforms every vertex it is given:
+    the wrist camera's own gripper beside and behind it is much of what it draws (its frame at the start
+    pose: 3.7 ms drawn whole, 2.5 ms culled, here; the side camera sees nearly everything). Each geom is
+    judged by its bounding box (``geom_aabb``, grown by ``margin_m``); planes are always drawn."""
+
+    def __init__(self, model: mujoco.MjModel, margin_m: float = 0.001):
+        self._model = model
+        self._candidates = np.flatnonzero(model.geom_rbound > 0.0)  # a plane's is 0: it has no bound
+        aabb = model.geom_aabb[self._candidates]
+        self._corners = aabb[:, None, :3] + (aabb[:, None, 3:] + margin_m) * _BOX_CORNERS  # geom frame
+        extent = float(model.stat.extent)
+        self._near, self._far = float(model.vis.map.znear) * extent, float(model.vis.map.zfar) * extent
+
+    def hidden(self, data: mujoco.MjData, camera_id: int, aspect: float) -> np.ndarray:
+        """Geom ids that camera ``camera_id`` cannot see in ``data``'s pose."""
+        m, ids = self._model, self._candidates
+        if m.cam_sensorsize[camera_id].any():  # intrinsics-based projection: not modelled here, draw all
+            return ids[:0]
+        rot = data.geom_xmat[ids].reshape(-1, 3, 3)
+        world = data.geom_xpos[ids][:, None, :] + np.einsum("gij,gkj->gki", rot, self._corners)
+        out = outside_frustum(world, data.cam_xpos[camera_id], data.cam_xmat[camera_id],
+                              float(m.cam_fovy[camera_id]), aspect, self._near, self._far)
+        return ids[out]
+
+
 _FAILED = object()
+_NONE = np.empty(0, dtype=int)
 
 
 class RenderThread:
     """Camera images rasterised on a thread of its own, so physics steps on meanwhile (the CPU
-    rasteriser costs ~4-5 ms a frame, as much as 40 physics steps).
+    rasteriser costs ~1.5-5 ms a frame, the wrist camera's culled by :class:`FrustumCull`).
 
     ``submit`` runs on the simulation thread: it captures every camera's scene from ``data`` at that
     instant (``mjv_updateScene``: geom poses copied out, ~0.01 ms) together with the caller's
@@ -60,8 +105,10 @@ class RenderThread:
     wait: a caller that submits faster than frames render blocks in ``submit`` (no frame is dropped).
     """
 
-    def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], mode: RenderMode, depth: int = 2):
+    def __init__(self, model: mujoco.MjModel, cameras: tuple[str, ...], mode: RenderMode, depth: int = 2,
+                 cull: bool = True):
         self._model = model
+        self._cull = FrustumCull(model) if cull else None
         self._cameras = cameras
         self._camera_ids = {c: mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in cameras}
         self._option = _scene_option(mode)
@@ -89,12 +136,20 @@ class RenderThread:
     def submit(self, data: mujoco.MjData, width: int, height: int, payload: object = None) -> None:
         self._raise_if_failed()
         scenes = self._free.get()
+        rgba = self._model.geom_rgba
         for name, scene in scenes.items():
             camera = mujoco.MjvCamera()
             camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
             camera.fixedcamid = self._camera_ids[name]
-            mujoco.mjv_updateScene(self._model, data, self._option, self._perturb, camera,
-                                   mujoco.mjtCatBit.mjCAT_ALL, scene)
+            # a geom of alpha 0 is left out of the scene: the culled ones for this camera, while it is built
+            hidden = self._cull.hidden(data, camera.fixedcamid, width / height) if self._cull else _NONE
+            alpha = rgba[hidden, 3].copy()
+            rgba[hidden, 3] = 0.0
+            try:
+                mujoco.mjv_updateScene(self._model, data, self._option, self._perturb, camera,
+                                       mujoco.mjtCatBit.mjCAT_ALL, scene)
+            finally:
+                rgba[hidden, 3] = alpha
         self._pending += 1
         self._jobs.put((scenes, width, height, payload))
 
