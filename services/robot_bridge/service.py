@@ -108,6 +108,7 @@ class BridgeService(Service):
             from services.robot_bridge.sim.setup import make_sim
             self.sim = make_sim(self.config.sim, self.config.task, self.config.split, self.config.seed)
             self.sim.set_control_period(self.config.core.dt)
+            self.sim.warm_render(self.config.cameras.width, self.config.cameras.height)
             robot = self.sim
         else:
             robot = self.ur = self._connect_ur()

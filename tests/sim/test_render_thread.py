@@ -33,3 +33,17 @@ def test_frames_show_the_captured_instant_in_order_while_physics_steps_on():
     finally:
         cell.close()
     assert not any(t.name == "camera-render" for t in threading.enumerate())
+
+
+def test_a_warmed_renderer_has_drawn_its_first_frame_and_hands_nothing_back():
+    cell = SimCell(SimConfig())
+    try:
+        cell.warm_render(64, 64)
+        assert any(t.name == "camera-render" for t in threading.enumerate())
+        assert cell.rendered() == []  # the warm-up frame is not an observation
+        cell.render_async("first", 64, 64)
+        [(payload, images)] = cell.rendered(wait=True)
+        assert payload == "first" and images["wrist"].shape == (64, 64, 3)
+    finally:
+        cell.close()
+    assert not any(t.name == "camera-render" for t in threading.enumerate())

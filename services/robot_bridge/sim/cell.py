@@ -451,6 +451,13 @@ class SimCell:
         self._render_thread.submit(self.data, width or self.config.image_width, height or self.config.image_height,
                                    payload)
 
+    def warm_render(self, width: int | None = None, height: int | None = None) -> None:
+        """Start the render thread and draw a frame of every camera now: its GL context, the upload of
+        the meshes and the rasteriser's first frame take ~0.3 s here, which would otherwise hold up the
+        first observation a policy waits for."""
+        self.render_async(None, width, height)
+        self.rendered(wait=True)
+
     def rendered(self, wait: bool = False) -> list[tuple[object, dict[str, np.ndarray]]]:
         """``(payload, {camera: rgb})`` of the finished ``render_async`` calls, oldest first."""
         return [] if self._render_thread is None else self._render_thread.finished(wait)
