@@ -64,6 +64,8 @@ def bench_loop(episodes: int = 4, seconds: float = 20.0, openpi: bool = True) ->
     command and drop -> first corrector command over SELF-VLA episodes (scripted policies, knock-outs in
     the transport); and, with ``openpi``, openpi's websocket transport on the same machine."""
     result: dict = {"obs_to_chunk_ms": {}}
+    if openpi:  # first, on a quiet machine: a cell just taken down still has processes exiting
+        result["openpi_websocket_round_trip_ms"] = openpi_round_trip()
     for name, planner in (("zero_backend", {"backend": "zero"}),
                           ("planner_10hz", {"backend": "torch", "checkpoint": "planner_10hz",
                                             "runtime": {"rate_hz": 10.0}})):
@@ -83,9 +85,8 @@ def bench_loop(episodes: int = 4, seconds: float = 20.0, openpi: bool = True) ->
                "drop_to_first_corrector_command_ms": _stats(drop_to_corrector),
                "target_stop_to_skill_p99_ms": 30.0}
     if openpi:
-        result["openpi_websocket_round_trip_ms"] = openpi_round_trip()
         zero, ref = result["obs_to_chunk_ms"]["zero_backend"], result["openpi_websocket_round_trip_ms"]
-        if zero and ref:
+        if zero and ref and "p99" in ref:
             result["zero_backend_p99_over_openpi_p99"] = round(zero["p99"] / ref["p99"], 2)
     return result
 
