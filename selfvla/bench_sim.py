@@ -55,7 +55,6 @@ from schemas.messages import (
     EpisodeReport,
     GroundTruth,
     Observation,
-    RobotState,
     ServiceStatus,
     StatusQuery,
 )
@@ -250,26 +249,17 @@ def knock_out_times(truths: list[GroundTruth], drop: DropEvent) -> tuple[float |
 
 
 def _monitor_period() -> dict:
-    """Wall-clock period of the drop monitor in realtime pacing, from one RAM knock-out episode."""
+    """Wall-clock period of the drop monitor's checks while armed, in realtime pacing, from one RAM
+    knock-out episode: the bridge times them itself (``drop_monitor_period_ms`` in its status)."""
     config = bench_cell("realtime")
     core = config.section("robot_bridge", BridgeConfig).core
     monitor_s = max(1, round(1.0 / (core.drop_monitor_hz * core.dt))) * core.dt  # whole steps, as the bridge ticks it
-    with _cell(config, {"state": "robot_state", "drop": "event_drop"}) as (running, tap):
+    with _cell(config, {"drop": "event_drop"}) as (running, tap):
         drop = _knocked_out(running, tap, "ram", 0)
-        arrivals = tap.of("state")
-    if drop is None:
-        return {"episodes": 1, "detected": 0}
-    decoded = [(wall, codec.decode(b, RobotState)) for wall, b in arrivals]
-    wall_of = {state.seq: wall for wall, state in decoded}
-    states = _since_reset([state for _, state in decoded])
-    ticks = [(wall_of[s.seq], s.t) for s in states if s.t <= drop.t + 1e-9
-             and abs((drop.t - s.t) / monitor_s - round((drop.t - s.t) / monitor_s)) < 0.25 * core.dt / monitor_s]
-    wall = np.diff([w for w, _ in ticks]) * 1e3
-    robot = np.diff([t for _, t in ticks]) * 1e3
-    if wall.size == 0:
-        return {"episodes": 1, "ticks": len(ticks)}
-    return {"ticks": len(ticks), "mean": _r(wall.mean()), "std": _r(wall.std()), "p99": _r(np.percentile(wall, 99)),
-            "max": _r(wall.max()), "robot_clock_mean": _r(robot.mean()), "configured": _r(monitor_s * 1e3)}
+        status = query(running.session, config.keys.service_status("robot_bridge"), StatusQuery(), ServiceStatus, 5.0)
+    period = status.extra.get("drop_monitor_period_ms")
+    return {"episodes": 1, "detected": int(drop is not None), "configured": _r(monitor_s * 1e3),
+            **({"checks": period["n"] + 1, **{k: period[k] for k in ("p50", "p90", "p99", "max")}} if period else {})}
 
 
 def _stats(samples: list[float]) -> dict:

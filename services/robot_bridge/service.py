@@ -164,6 +164,9 @@ class BridgeService(Service):
         self._obs_sent: dict[int, tuple[float, float]] = {}
         self._obs_sent_lock = threading.Lock()  # real cameras publish from the encoder thread
         self.obs_to_chunk_ms: deque[float] = deque(maxlen=5000)
+        # wall-clock intervals between the drop monitor's checks while it is armed (real-time pacing)
+        self.monitor_period_ms: deque[float] = deque(maxlen=5000)
+        self._last_monitor_check: float | None = None
 
     def _connect_ur(self):
         from services.robot_bridge.ur.arm import UrRobot
@@ -321,10 +324,20 @@ class BridgeService(Service):
                 self.drain_liveliness()  # a dead controller first, as in every loop turn
                 self.drain(self._command_keys)
             self._publish_outputs(self.core.step())
+            self._time_monitor_check()
             if self._awaiting_obs is not None:
                 break  # the policy's turn: it was asked with this step's observation
         if self.sim is not None:
             self._publish_rendered(wait=self._awaiting_obs is not None)
+
+    def _time_monitor_check(self) -> None:
+        if not self.core.monitor.armed:
+            self._last_monitor_check = None
+        elif self.core.monitor_ticked:
+            now = time.perf_counter()
+            if self._last_monitor_check is not None:
+                self.monitor_period_ms.append((now - self._last_monitor_check) * 1e3)
+            self._last_monitor_check = now
 
     def idle_wait_s(self, now: float) -> float:
         """Fast pacing: no sleep while the simulation steps, and until the policy's answer (or its time
@@ -486,7 +499,7 @@ class BridgeService(Service):
                 "supervisor_lost": c.authority.supervisor_lost,
                 "orphan_announcements": c.authority.orphan_announcements,
                 "obs_to_chunk_ms": percentiles(self.obs_to_chunk_ms),
-                "drop_monitor_armed": c.monitor.armed,
+                "drop_monitor_armed": c.monitor.armed, "drop_monitor_period_ms": percentiles(self.monitor_period_ms),
                 "released_while_armed": c.released_while_armed, "gripper_timeouts": c.gripper_timeouts,
                 "superseded_commands": c.superseded_commands,
                 "obs_seq": self._obs_seq, "obs_skipped": self.obs_skipped, "fault": c.fault,

@@ -58,7 +58,9 @@ def test_the_release_in_the_tray_is_no_drop_and_the_descent_is_watched(session):
             report = run_episode(session, cell, "ram", seed=3)
         finally:
             watch.close()
+        checks = services[0].status_extra()["drop_monitor_period_ms"]  # `bench sim`'s monitor period
     assert report.final_success, report
+    assert checks is not None and checks["n"] > 10  # the armed monitor's checks were timed
     assert watch.drops == []  # the part pressed on the tray floor and the release: no drop
     placing = [s for s in watch.samples if s[3] == "place"]
     bottom = min(range(len(placing)), key=lambda i: placing[i][1])  # the release; then the arm goes up
