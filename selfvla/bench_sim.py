@@ -1,17 +1,22 @@
 """``selfvla bench sim``: how fast the live cell runs with its cameras, and how quickly its drop monitor
 reports a part knocked out of the gripper. Both run SELF-VLA episodes (scripted planner and corrector)
-on every service of a cell in this process (:func:`selfvla.local_cell.local_cell`, one in-process Zenoh
-session) and measure only what reaches a tool on the bus. They print numbers; they are not timed tests.
+and measure only what reaches a tool on the bus. They print numbers; they are not timed tests.
 
-* :func:`speed`: one CPU episode in ``fast`` pacing. Real-time factor = robot seconds (the episode
+* :func:`speed`: one CPU episode in ``fast`` pacing, on two cells: ``processes``, every service a process
+  of its own under supervisord (as ``selfvla eval`` and ``demo`` run them), and ``in_process``, every
+  service in this process (:func:`selfvla.local_cell.local_cell`, as the tests run them). In one process
+  the five services share one GIL: the bridge lets go of it for every MuJoCo call (each physics step,
+  the IK's kinematics) and then waits while another service's Python runs (here a physics step takes
+  69 us at p50 and 1 ms at p99 in one process, 41 us alone), so that cell is slower for reasons that
+  are not the simulation's. Real-time factor = robot seconds (the episode
   report's ``duration_s``, counted by the supervisor from the simulation reset, so it includes the
   reset's 0.3 s settle, which the bridge steps while it answers the reset, before the wall clock starts)
   / wall seconds (from the supervisor's reply to the run request to the arrival of the episode report
   on ``supervisor/status``). The bridge renders only while someone subscribes to ``robot/obs``: the
-  policies do while they hold control, a recorder does all the time. So the episode runs twice: as an
-  evaluation runs it (this tool does not subscribe; the observations are counted from the bridge's
-  ``obs_seq`` in its status before and after), and ``with_camera_subscriber``, with this tool on
-  ``robot/obs`` for the whole episode like a recorder (observations counted as they arrive).
+  policies do while they hold control, a recorder does all the time. So the episode runs twice on each
+  cell: as an evaluation runs it (this tool does not subscribe; the observations are counted from the
+  bridge's ``obs_seq`` in its status before and after), and ``with_camera_subscriber``, with this tool
+  on ``robot/obs`` for the whole episode like a recorder (observations counted as they arrive).
 * :func:`drop_latency`: episodes with ``{"knock_out": "placement"}`` (the bridge knocks the part out of
   the fingers in the transport to the tray), RAM and CPU in turn, each aborted once its drop event is in.
   The knock-out itself is not on the bus; what is: the drop event (``robot/events/drop``, stamped with
@@ -31,10 +36,8 @@ session) and measure only what reaches a tool on the bus. They print numbers; th
   lists its ``reason`` and the highest acceleration of the held part before the knock-out (the margin
   to the threshold).
 
-  ``monitor_period_ms``: wall-clock period of the 50 Hz monitor in ``realtime`` pacing, from one RAM
-  knock-out episode: the monitor runs in the same control step as every second robot-state publication
-  (state every 5 steps, monitor every 10, one step counter), and the drop event's robot time says
-  which ones; the period is the spacing of those states' arrivals at this tool, up to the drop.
+  ``monitor_period_ms``: wall-clock period of the monitor's checks while armed in ``realtime``
+  pacing, from one RAM knock-out episode, as the bridge times them (its status).
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from types import SimpleNamespace
+from typing import Any, Protocol
 
 import numpy as np
 from tqdm import tqdm
@@ -58,9 +63,10 @@ from schemas.messages import (
     ServiceStatus,
     StatusQuery,
 )
-from selfvla.bus_client import query
+from selfvla.bus_client import query, tool_session
 from selfvla.ctl import start_episode, wait_for_report
 from selfvla.local_cell import LocalCell, local_cell
+from selfvla.procman import scratch_cell
 from services.common.config import CellConfig, load_config
 from services.robot_bridge.service import BridgeConfig
 
@@ -111,6 +117,12 @@ class _Tap:
             sub.undeclare()
 
 
+class _Running(Protocol):
+    """A running cell as these benchmarks use it: a session on its bus and its config."""
+    session: Any
+    cell: CellConfig
+
+
 @contextmanager
 def _cell(config: CellConfig, keys: dict[str, str]) -> Iterator[tuple[LocalCell, _Tap]]:
     """The cell's services running, and a tap on ``keys`` (tap name -> attribute of ``cell.keys``)."""
@@ -122,7 +134,7 @@ def _cell(config: CellConfig, keys: dict[str, str]) -> Iterator[tuple[LocalCell,
             tap.close()
 
 
-def _start(running: LocalCell, task: str, seed: int, options: dict) -> tuple[str, float]:
+def _start(running: _Running, task: str, seed: int, options: dict) -> tuple[str, float]:
     reply = start_episode(running.session, running.cell, task, "selfvla", seed, options, wait_ready_s=60)
     if not reply.ok:
         raise RuntimeError(f"the supervisor refused the episode: {reply.message}")
@@ -134,21 +146,37 @@ def _start(running: LocalCell, task: str, seed: int, options: dict) -> tuple[str
 
 def speed(task: str = "cpu", seed: int = 0, bridge: dict | None = None) -> dict:
     """Real-time factor and camera rate of one SELF-VLA episode in fast pacing, as an evaluation runs it,
-    and again with a subscriber on the cameras for the whole episode (see the module doc); ``bridge``:
-    settings of the bridge on top of the built-in cell's (e.g. its cameras)."""
-    result = _speed(task, seed, bridge, watch_cameras=False)
-    result["with_camera_subscriber"] = _speed(task, seed, bridge, watch_cameras=True)
+    and again with a subscriber on the cameras for the whole episode, on each cell (see the module doc);
+    ``bridge``: settings of the bridge on top of the built-in cell's (e.g. its cameras)."""
+    result = {}
+    for where in ("processes", "in_process"):
+        result[where] = _speed(task, seed, bridge, watch_cameras=False, where=where)
+        result[where]["with_camera_subscriber"] = _speed(task, seed, bridge, watch_cameras=True, where=where)
     return result
 
 
-def _speed(task: str, seed: int, bridge: dict | None, watch_cameras: bool) -> dict:
-    config = bench_cell("fast", **(bridge or {}))
-    obs_hz = config.section("robot_bridge", BridgeConfig).core.obs_hz
+@contextmanager
+def _speed_cell(where: str, bridge: dict, keys: dict[str, str]) -> Iterator[tuple[_Running, _Tap]]:
+    if where == "in_process":
+        with _cell(bench_cell("fast", **bridge), keys) as (running, tap):
+            yield SimpleNamespace(session=running.session, cell=running.cell), tap
+        return
+    overrides = {"services": {"robot_bridge": {"pacing": "fast", **bridge}}}
+    with scratch_cell("benchsim", overrides) as (_procs, cell), tool_session(cell) as session:
+        tap = _Tap(session, {getattr(cell.keys, attr): name for name, attr in keys.items()})
+        try:
+            yield SimpleNamespace(session=session, cell=cell), tap
+        finally:
+            tap.close()
+
+
+def _speed(task: str, seed: int, bridge: dict | None, watch_cameras: bool, where: str) -> dict:
     keys = {"report": "supervisor_status", **({"obs": "robot_obs"} if watch_cameras else {})}
-    with _cell(config, keys) as (running, tap):
+    with _speed_cell(where, bridge or {}, keys) as (running, tap):
+        obs_hz = running.cell.section("robot_bridge", BridgeConfig).core.obs_hz
         seq0 = _obs_seq(running)
         episode_id, wall0 = _start(running, task, seed, {})
-        report = wait_for_report(running.session, config, episode_id, EPISODE_TIMEOUT_S)
+        report = wait_for_report(running.session, running.cell, episode_id, EPISODE_TIMEOUT_S)
         wall1 = next((t for t, b in tap.of("report", since=wall0)
                       if codec.decode(b, EpisodeReport).episode_id == episode_id), time.perf_counter())
         frames = tap.of("obs", since=wall0, until=wall1)
@@ -163,7 +191,7 @@ def _speed(task: str, seed: int, bridge: dict | None, watch_cameras: bool) -> di
             "target_realtime_factor": 6.0}
 
 
-def _obs_seq(running: LocalCell) -> int:
+def _obs_seq(running: _Running) -> int:
     """Observations the bridge has published so far (its status, over the bus)."""
     status = query(running.session, running.cell.keys.service_status("robot_bridge"), StatusQuery(),
                    ServiceStatus, 5.0)
