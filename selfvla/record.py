@@ -4,14 +4,17 @@ A cell is brought up in this process (every service on one in-process Zenoh sess
 operator as the planner's and the corrector's backend, fast pacing), or ``--attach`` joins a running
 cell as a client. Each episode is started with the control request any operator would send, and
 written by a :class:`~vla.data.recorder.BusRecorder` from what the services published. Episodes are
-written atomically (``episode_NNNNNN``) and a rerun resumes where the last one stopped. ``--cells N``
-records on N independent cells, one process each.
+written atomically (``episode_NNNNNN``) and a rerun resumes where the last one stopped. An episode that
+cannot be recorded (refused, or its report or last observation never comes) is aborted on the cell,
+counted as lost and left for the rerun; three lost in a row stop the recording. ``--cells N`` records on
+N independent cells, one process each.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import multiprocessing as mp
 import os
 import time
@@ -22,16 +25,19 @@ from typing import Literal
 import numpy as np
 from tqdm import tqdm
 
-from schemas.messages import EpisodeOptions, OperatorVariation
-from selfvla.bus_client import CellUnreachable, tool_session
+from schemas.messages import ControlReply, ControlRequest, EpisodeOptions, OperatorVariation
+from selfvla.bus_client import CellUnreachable, query, tool_session
 from selfvla.ctl import start_episode
 from services.common.config import CellConfig, Frozen, load_config
 from services.common.lifetime import die_with_parent
+from services.common.logs import log_event
 from vla.data.episode import list_episodes, remove_stale_temporaries, write_episode
 from vla.data.errors import DataError
 from vla.data.recorder import BusRecorder, assemble_episode, episode_report
 
 _RUN_FILE = "recording.json"
+MAX_LOST_IN_A_ROW = 3  # episodes that could not be recorded, one after the other: the cell is stuck
+_log = logging.getLogger("record")
 FailureKind = Literal["pickup", "transport", "carry", "mixed"]
 
 
@@ -234,19 +240,44 @@ def _run_settings(task: str, placements: str, failure_share: float, seed: int, c
 
 def _record_share(task: str, todo: list[int], out: str, placements: str, failure_share: float, seed: int,
                   config: RecordConfig, cell_config: str | CellConfig | None, attach: str | None,
-                  progress: bool) -> list[dict]:
-    results = []
+                  progress: bool, lost_in_a_row: int = MAX_LOST_IN_A_ROW) -> list[dict]:
+    """Record the episodes ``todo``; returns a row per episode written, or per episode lost (``lost``:
+    why): one that cannot be recorded (the cell refuses it, its report or its last observation does not
+    come) is aborted on the cell, left out (a rerun records it) and the next one starts.
+    ``lost_in_a_row`` lost one after the other stop the recording: the cell is stuck."""
+    results: list[dict] = []
+    in_a_row = 0
     with cell_session(config, cell_config, attach) as (session, cell):
         recorder = BusRecorder(session, cell.keys)
         try:
             for i in tqdm(todo, desc=f"record {task}", unit="ep", disable=not progress):
                 plan = plan_episode(config, i, placements, failure_share, seed)
-                episode = record_one(session, cell, recorder, task, plan, config, simulated=cell.profile == "sim")
+                try:
+                    episode = record_one(session, cell, recorder, task, plan, config,
+                                         simulated=cell.profile == "sim")
+                except (CellUnreachable, DataError) as exc:
+                    in_a_row += 1
+                    results.append({"episode_index": i, "lost": str(exc)})
+                    log_event(_log, logging.WARNING, "episode lost", episode_index=i, error=str(exc),
+                              in_a_row=in_a_row)
+                    _abort(session, cell)
+                    if in_a_row >= lost_in_a_row:
+                        raise DataError(f"{in_a_row} episodes lost in a row, the last {i}: {exc}") from exc
+                    continue
+                in_a_row = 0
                 write_episode(Path(out), i, episode)
                 results.append({**episode.meta, "success": episode.privileged.get("success", False)})
         finally:
             recorder.close()
     return results
+
+
+def _abort(session, cell: CellConfig) -> None:
+    """End whatever episode the cell still runs (the lost one), so the next can start."""
+    try:
+        query(session, cell.keys.supervisor_ctl, ControlRequest(command="abort"), ControlReply, 5.0)
+    except CellUnreachable as exc:
+        log_event(_log, logging.WARNING, "abort not answered", error=str(exc))
 
 
 def _worker(args: tuple) -> list[dict]:
@@ -294,8 +325,11 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
                     pending.wait(1.0)
                     bar.update(len(list_episodes(out)) - len(done) - bar.n)
             results = [r for share in pending.get() for r in share]
+    lost = [r for r in results if "lost" in r]
+    results = [r for r in results if "lost" not in r]
     minutes = (time.monotonic() - t0) / 60.0
     return {"out": str(out), "recorded": len(results), "skipped": len(done & set(range(episodes))), "cells": cells,
+            "lost": {r["episode_index"]: r["lost"] for r in lost},
             "episodes_per_minute": round(len(results) / minutes, 2) if results and minutes > 0 else None,
             "success": sum(bool(m["success"]) for m in results), "corrections": sum(m["corrections"] for m in results),
             "frames": sum(m["frames"] for m in results)}
