@@ -124,14 +124,20 @@ class _Running(Protocol):
 
 
 @contextmanager
+def _tapped(session, cell: CellConfig, keys: dict[str, str]) -> Iterator[_Tap]:
+    """A tap on ``keys`` (tap name -> attribute of ``cell.keys``)."""
+    tap = _Tap(session, {getattr(cell.keys, attr): name for name, attr in keys.items()})
+    try:
+        yield tap
+    finally:
+        tap.close()
+
+
+@contextmanager
 def _cell(config: CellConfig, keys: dict[str, str]) -> Iterator[tuple[LocalCell, _Tap]]:
-    """The cell's services running, and a tap on ``keys`` (tap name -> attribute of ``cell.keys``)."""
-    with local_cell(config) as running:
-        tap = _Tap(running.session, {getattr(config.keys, attr): name for name, attr in keys.items()})
-        try:
-            yield running, tap
-        finally:
-            tap.close()
+    """The cell's services running in this process, and a tap on ``keys``."""
+    with local_cell(config) as running, _tapped(running.session, config, keys) as tap:
+        yield running, tap
 
 
 def _start(running: _Running, task: str, seed: int, options: dict) -> tuple[str, float]:
@@ -159,15 +165,12 @@ def speed(task: str = "cpu", seed: int = 0, bridge: dict | None = None) -> dict:
 def _speed_cell(where: str, bridge: dict, keys: dict[str, str]) -> Iterator[tuple[_Running, _Tap]]:
     if where == "in_process":
         with _cell(bench_cell("fast", **bridge), keys) as (running, tap):
-            yield SimpleNamespace(session=running.session, cell=running.cell), tap
+            yield running, tap
         return
     overrides = {"services": {"robot_bridge": {"pacing": "fast", **bridge}}}
-    with scratch_cell("benchsim", overrides) as (_procs, cell), tool_session(cell) as session:
-        tap = _Tap(session, {getattr(cell.keys, attr): name for name, attr in keys.items()})
-        try:
-            yield SimpleNamespace(session=session, cell=cell), tap
-        finally:
-            tap.close()
+    with scratch_cell("benchsim", overrides) as (_procs, cell), tool_session(cell) as session, \
+            _tapped(session, cell, keys) as tap:
+        yield SimpleNamespace(session=session, cell=cell), tap
 
 
 def _speed(task: str, seed: int, bridge: dict | None, watch_cameras: bool, where: str) -> dict:

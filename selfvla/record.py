@@ -240,11 +240,11 @@ def _run_settings(task: str, placements: str, failure_share: float, seed: int, c
 
 def _record_share(task: str, todo: list[int], out: str, placements: str, failure_share: float, seed: int,
                   config: RecordConfig, cell_config: str | CellConfig | None, attach: str | None,
-                  progress: bool, lost_in_a_row: int = MAX_LOST_IN_A_ROW) -> list[dict]:
+                  progress: bool) -> list[dict]:
     """Record the episodes ``todo``; returns a row per episode written, or per episode lost (``lost``:
     why): one that cannot be recorded (the cell refuses it, its report or its last observation does not
-    come) is aborted on the cell, left out (a rerun records it) and the next one starts.
-    ``lost_in_a_row`` lost one after the other stop the recording: the cell is stuck."""
+    come) is aborted on the cell, left out (a rerun records it) and the next one starts;
+    ``MAX_LOST_IN_A_ROW`` lost one after the other stop the recording: the cell is stuck."""
     results: list[dict] = []
     in_a_row = 0
     with cell_session(config, cell_config, attach) as (session, cell):
@@ -261,7 +261,7 @@ def _record_share(task: str, todo: list[int], out: str, placements: str, failure
                     log_event(_log, logging.WARNING, "episode lost", episode_index=i, error=str(exc),
                               in_a_row=in_a_row)
                     _abort(session, cell)
-                    if in_a_row >= lost_in_a_row:
+                    if in_a_row >= MAX_LOST_IN_A_ROW:
                         raise DataError(f"{in_a_row} episodes lost in a row, the last {i}: {exc}") from exc
                     continue
                 in_a_row = 0

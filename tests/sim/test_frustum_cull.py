@@ -46,8 +46,9 @@ def test_culled_frames_are_the_frames_drawn_whole_all_over_the_workspace():
         for k in range(10):
             d.qpos[arm] = start + (0 if k == 0 else rng.uniform(-0.8, 0.8, len(arm)))
             mujoco.mj_forward(m, d)
-            culled[WRIST_CAMERA].append(len(cull.hidden(d, wrist, 1.0)))
-            culled[SIDE_CAMERA].append(len(cull.hidden(d, side, 1.0)))
+            hidden_wrist, hidden_side = cull.hidden(d, [wrist, side], 1.0)
+            culled[WRIST_CAMERA].append(len(hidden_wrist))
+            culled[SIDE_CAMERA].append(len(hidden_side))
             whole = {c: cell.render(c, 128, 128) for c in (WRIST_CAMERA, SIDE_CAMERA)}  # not culled
             cell.render_async(k, 128, 128)
             [(payload, frames)] = cell.rendered(wait=True)

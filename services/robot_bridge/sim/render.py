@@ -78,16 +78,16 @@ class FrustumCull:
         extent = float(model.stat.extent)
         self._near, self._far = float(model.vis.map.znear) * extent, float(model.vis.map.zfar) * extent
 
-    def hidden(self, data: mujoco.MjData, camera_id: int, aspect: float) -> np.ndarray:
-        """Geom ids that camera ``camera_id`` cannot see in ``data``'s pose."""
+    def hidden(self, data: mujoco.MjData, camera_ids: list[int], aspect: float) -> list[np.ndarray]:
+        """Per camera of ``camera_ids``, the geom ids it cannot see in ``data``'s pose (the geoms' boxes
+        placed once for all of them)."""
         m, ids = self._model, self._candidates
-        if m.cam_sensorsize[camera_id].any():  # intrinsics-based projection: not modelled here, draw all
-            return ids[:0]
         rot = data.geom_xmat[ids].reshape(-1, 3, 3)
         world = data.geom_xpos[ids][:, None, :] + np.einsum("gij,gkj->gki", rot, self._corners)
-        out = outside_frustum(world, data.cam_xpos[camera_id], data.cam_xmat[camera_id],
-                              float(m.cam_fovy[camera_id]), aspect, self._near, self._far)
-        return ids[out]
+        return [ids[:0] if m.cam_sensorsize[c].any()  # intrinsics-based projection: not modelled, draw all
+                else ids[outside_frustum(world, data.cam_xpos[c], data.cam_xmat[c], float(m.cam_fovy[c]), aspect,
+                                         self._near, self._far)]
+                for c in camera_ids]
 
 
 _FAILED = object()
@@ -137,12 +137,13 @@ class RenderThread:
         self._raise_if_failed()
         scenes = self._free.get()
         rgba = self._model.geom_rgba
-        for name, scene in scenes.items():
+        ids = [self._camera_ids[name] for name in scenes]
+        culled = self._cull.hidden(data, ids, width / height) if self._cull else [_NONE] * len(ids)
+        for (name, scene), hidden in zip(scenes.items(), culled, strict=True):
             camera = mujoco.MjvCamera()
             camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
             camera.fixedcamid = self._camera_ids[name]
             # a geom of alpha 0 is left out of the scene: the culled ones for this camera, while it is built
-            hidden = self._cull.hidden(data, camera.fixedcamid, width / height) if self._cull else _NONE
             alpha = rgba[hidden, 3].copy()
             rgba[hidden, 3] = 0.0
             try:
