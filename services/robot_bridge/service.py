@@ -62,8 +62,12 @@ class BridgeConfig(Frozen):
     backend: Literal["sim", "ur"] = "sim"
     # realtime: robot clock follows the wall clock; fast: as fast as possible, waiting for policies.
     pacing: Literal["realtime", "fast"] = "realtime"
-    # In fast pacing, longest wall time to wait for the controlling policy's answer to an observation (s).
+    # In fast pacing, longest wall time to wait for the controlling policy's answer to an observation (s),
+    # and, after a simulation reset or a drop, for the supervisor's next mode.
     fast_wait_s: float = 2.0
+    # In fast pacing, the awaited observation goes out again after this long without an answer, then at
+    # twice the interval (s): a policy that subscribed after it was first sent still gets it.
+    fast_resend_s: float = Field(0.05, gt=0.0)
     # In fast pacing, render only every n-th observation of the stream, and each one a policy is asked
     # (an evaluation that films at 10 Hz needs no 30 Hz stream; a recording does: 1).
     fast_obs_every: int = Field(1, ge=1)
@@ -117,6 +121,14 @@ class BridgeService(Service):
         self._obs_seq = 0
         self._awaiting_obs: int | None = None
         self._awaiting_since = 0.0
+        # Fast pacing: the awaited observation as sent, and when it goes out again if still unanswered
+        self._awaited_payload: bytes | None = None
+        self._resend_at, self._resend_interval = 0.0, 0.0
+        self.awaited_obs_resent = 0
+        # Fast pacing: after a simulation reset or a drop, the clock stands until the supervisor announces
+        # its next mode: (wall time since, the epoch before), None once it has or fast_wait_s ran out
+        self._mode_hold: tuple[float, int] | None = None
+        self.mode_holds_timed_out = 0
         # Fast pacing: the robot clock before which the controlling policy is not asked again (after an
         # answer that moved nothing, or none at all), so the clock, and every limit timed on it, runs on.
         self._policy_rest_until = 0.0
@@ -293,6 +305,7 @@ class BridgeService(Service):
         self.sim.rendered(wait=True)  # frames still rendering show the old episode: never published
         self._awaiting_obs, self._policy_rest_until, self._policy_chunk_end = None, 0.0, 0.0
         reset_sim(self.sim, request.task, request.split, request.seed)
+        self._hold_for_next_mode()
         self._transport_knockout.schedule(None)  # a failure asked for the last episode is not this one's
         self._carry_failure.schedule(None)
         self.core.reset_robot()
@@ -318,15 +331,16 @@ class BridgeService(Service):
             if behind > most * self.config.core.dt * 4:
                 self._realign_clock()  # fell far behind (e.g. a slow render): do not sprint to catch up
         else:
-            steps = 0 if self._waiting_for_policy(now) else self.config.max_catchup_steps
+            waiting = self._held_for_mode(now) or self._waiting_for_policy(now)
+            steps = 0 if waiting else self.config.max_catchup_steps
         for i in range(max(steps, 0)):
             if i and self.config.pacing == "realtime":
                 self.drain_liveliness()  # a dead controller first, as in every loop turn
                 self.drain(self._command_keys)
             self._publish_outputs(self.core.step())
             self._time_monitor_check()
-            if self._awaiting_obs is not None:
-                break  # the policy's turn: it was asked with this step's observation
+            if self._awaiting_obs is not None or self._mode_hold is not None:
+                break  # the policy's turn (it was asked with this step's observation), or the supervisor's
         if self.sim is not None:
             self._publish_rendered(wait=self._awaiting_obs is not None)
 
@@ -341,11 +355,15 @@ class BridgeService(Service):
 
     def idle_wait_s(self, now: float) -> float:
         """Fast pacing: no sleep while the simulation steps, and until the policy's answer (or its time
-        out) while it waits for one; realtime: until the next control period is due."""
+        out, or the awaited observation's next sending) while it waits for one; realtime: until the next
+        control period is due."""
         if self.config.pacing == "fast":
+            if self._mode_hold is not None:
+                return max(self.config.fast_wait_s - (now - self._mode_hold[0]), 0.0)
             if self._awaiting_obs is None:
                 return 0.0
-            return max(self.config.fast_wait_s - (now - self._awaiting_since), 0.0)
+            timeout = max(self.config.fast_wait_s - (now - self._awaiting_since), 0.0)
+            return min(timeout, max(self._resend_at - now, 0.0)) if self._awaited_payload else timeout
         due = self._wall0 + (self.core.robot.time - self._sim0) + self.config.core.dt
         return min(max(due - now, 0.0), self.config.core.dt)
 
@@ -361,6 +379,26 @@ class BridgeService(Service):
             return False
         return not c.moving or c.robot.time + 1e-6 >= self._policy_chunk_end
 
+    def _hold_for_next_mode(self) -> None:
+        """Fast pacing: the supervisor answers a reset (the episode's planner) and a drop (the corrector)
+        with a new mode; the clock stands until it arrives, so when the announcement and the policy's
+        subscription reach us does not decide at which robot time the policy is first asked."""
+        if self.config.pacing == "fast":
+            self._mode_hold = (time.monotonic(), self.core.authority.epoch)
+
+    def _held_for_mode(self, now: float) -> bool:
+        if self._mode_hold is None:
+            return False
+        since, epoch = self._mode_hold
+        if self.core.authority.epoch > epoch:
+            self._mode_hold = None
+            return False
+        if now - since > self.config.fast_wait_s:  # a reset no episode follows, a drop nobody handles
+            self._mode_hold = None
+            self.mode_holds_timed_out += 1
+            return False
+        return True
+
     def _waiting_for_policy(self, now: float) -> bool:
         if self._awaiting_obs is None:
             return False
@@ -370,6 +408,11 @@ class BridgeService(Service):
             self._policy_rest_until = self.core.robot.time + self.config.fast_wait_s
             self.counters.last_error = "fast pacing: no policy answer in time"
             return False
+        if self._awaited_payload is not None and now >= self._resend_at:
+            self._obs_pub.put(self._awaited_payload)
+            self.awaited_obs_resent += 1
+            self._resend_interval *= 2.0
+            self._resend_at = now + self._resend_interval
         return True
 
     def _publish_outputs(self, out: StepOutput) -> None:
@@ -380,6 +423,7 @@ class BridgeService(Service):
             self.publish(k.motion_progress, progress)
         if out.drop is not None:
             self.publish(k.event_drop, out.drop)
+            self._hold_for_next_mode()
         if out.watchdog_stop:
             self.counters.last_error = "watchdog: no fresh servo command, controlled stop"
         if out.unreachable:
@@ -396,8 +440,9 @@ class BridgeService(Service):
         """Capture the cameras and the state now; the render thread rasterises the images while the
         simulation steps on, and ``_publish_rendered`` sends the observation once they are done. Real
         cameras capture in their own threads: their newest frames go out at once."""
-        if not self._obs_pub.matching_status.matching:
-            return  # nobody listens: skip the rendering
+        ask_policy = ask_policy and self.config.pacing == "fast"
+        if not ask_policy and not self._obs_pub.matching_status.matching:
+            return  # nobody listens: skip the rendering (an asked policy may not have subscribed yet)
         self._obs_slot += 1
         if self.config.pacing == "fast" and not ask_policy and self._obs_slot % self.config.fast_obs_every:
             return
@@ -409,6 +454,7 @@ class BridgeService(Service):
         self.sim.render_async((self._obs_seq, self.core.state()), cams.width, cams.height)
         if ask_policy:
             self._awaiting_obs, self._awaiting_since = self._obs_seq, time.monotonic()
+            self._awaited_payload = None
 
     def _publish_rendered(self, wait: bool = False) -> None:
         cams = self.config.cameras
@@ -451,6 +497,10 @@ class BridgeService(Service):
             self._obs_sent[obs.seq] = (time.perf_counter(), obs.t)
             if len(self._obs_sent) > 256:  # observations no chunk answered
                 del self._obs_sent[next(iter(self._obs_sent))]
+        if obs.seq == self._awaiting_obs:
+            self._awaited_payload = payload
+            self._resend_interval = self.config.fast_resend_s
+            self._resend_at = time.monotonic() + self._resend_interval
         self._obs_pub.put(payload)
 
     def _sim_extras(self) -> None:
@@ -492,7 +542,8 @@ class BridgeService(Service):
         c = self.core
         return {"backend": self.config.backend, "pacing": self.config.pacing, "accepted": self.accepted,
                 "policy_waits_timed_out": self.policy_waits_timed_out,
-                "early_chunks_skipped": self.early_chunks_skipped,
+                "early_chunks_skipped": self.early_chunks_skipped, "awaited_obs_resent": self.awaited_obs_resent,
+                "mode_holds_timed_out": self.mode_holds_timed_out,
                 "robot_time": round(c.robot.time, 4), "motion": c.motion_state.value,
                 "mode": c.authority.mode, "epoch": c.authority.epoch, "controller": c.authority.controller,
                 "controller_lost": c.authority.lost, "controller_losses": self.controller_losses,
