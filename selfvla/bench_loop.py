@@ -4,7 +4,10 @@ Observation -> chunk is measured by the bridge itself (its status: from publishi
 arrival of the first servo chunk that answers it), with a planner that computes nothing (the ``zero``
 backend) and with the shipped learned one. Stop token -> first skill path command and drop event -> first
 corrector servo command are measured at a tool attached to the cell's router (every message reaches it
-over the same path). openpi's own websocket transport is the yardstick, measured in the same run."""
+over the same path). openpi's own websocket transport is the yardstick, measured in the same run twice:
+back to back (both processes kept busy, the wire at its fastest) and paced like the cell's observations
+(one trip per 30 Hz period, each starting from idle, as each observation reaches a policy service that
+has waited for it; on this kind of machine an idle core's wake-up is most of such a trip)."""
 
 from __future__ import annotations
 
@@ -23,6 +26,8 @@ from selfvla.bus_client import CellUnreachable, query, tool_session
 from selfvla.ctl import start_episode, wait_for_report
 from selfvla.procman import scratch_cell
 from services.common.config import repo_root
+
+OBS_HZ = 30.0  # the bridge's observation rate (robot_bridge.core.obs_hz in the cell config)
 
 
 class _Clock:
@@ -66,7 +71,9 @@ def bench_loop(episodes: int = 4, seconds: float = 20.0, openpi: bool = True) ->
     result: dict = {"obs_to_chunk_ms": {}}
     if openpi:  # first, on a quiet machine: a cell just taken down still has processes exiting
         result["openpi_websocket_round_trip_ms"] = openpi_round_trip()
-    for name, planner in (("zero_backend", {"backend": "zero"}),
+        result["openpi_websocket_round_trip_paced_ms"] = openpi_round_trip(300, period_s=1.0 / OBS_HZ)
+    # the zero backend asked at every 10 Hz step (one executed step a chunk): 10 samples a second
+    for name, planner in (("zero_backend", {"backend": "zero", "runtime": {"execute_steps": 1}}),
                           ("planner_10hz", {"backend": "torch", "checkpoint": "planner_10hz",
                                             "runtime": {"rate_hz": 10.0}})):
         result["obs_to_chunk_ms"][name] = _obs_to_chunk(planner, seconds)
@@ -85,9 +92,11 @@ def bench_loop(episodes: int = 4, seconds: float = 20.0, openpi: bool = True) ->
                "drop_to_first_corrector_command_ms": _stats(drop_to_corrector),
                "target_stop_to_skill_p99_ms": 30.0}
     if openpi:
-        zero, ref = result["obs_to_chunk_ms"]["zero_backend"], result["openpi_websocket_round_trip_ms"]
-        if zero and ref and "p99" in ref:
-            result["zero_backend_p99_over_openpi_p99"] = round(zero["p99"] / ref["p99"], 2)
+        zero = result["obs_to_chunk_ms"]["zero_backend"]
+        for ratio, ref in (("zero_backend_p99_over_openpi_p99", "openpi_websocket_round_trip_ms"),
+                           ("zero_backend_p99_over_openpi_paced_p99", "openpi_websocket_round_trip_paced_ms")):
+            if zero and "p99" in (result[ref] or {}):
+                result[ratio] = round(zero["p99"] / result[ref]["p99"], 2)
     return result
 
 
@@ -123,11 +132,11 @@ def openpi_python() -> Path:
     return python
 
 
-def openpi_round_trip(trips: int = 1000) -> dict | None:
-    """selfvla/openpi_transport.py in .venv-openpi."""
+def openpi_round_trip(trips: int = 1000, period_s: float = 0.0) -> dict | None:
+    """selfvla/openpi_transport.py in .venv-openpi; ``period_s``: a trip every so often, not back to back."""
     script = Path(__file__).with_name("openpi_transport.py")
-    done = subprocess.run([str(openpi_python()), str(script), "--trips", str(trips)], capture_output=True,
-                          text=True, timeout=600)
+    done = subprocess.run([str(openpi_python()), str(script), "--trips", str(trips), "--period-s", str(period_s)],
+                          capture_output=True, text=True, timeout=600)
     if done.returncode != 0:
         return {"error": done.stderr.strip()[-500:]}
     return json.loads(done.stdout.strip().splitlines()[-1])

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from schemas.errors import SelfVlaError
 from selfvla import netns
-from selfvla.bench_loop import openpi_python
+from selfvla.bench_loop import OBS_HZ, openpi_python
 
 OPENPI_PORT = 8765
 
@@ -49,8 +49,8 @@ def bench_remote(seconds: float = 20.0, trips: int = 1000) -> dict:
     if reason is not None:
         raise SelfVlaError(f"bench bus --remote makes two hosts of network namespaces: {reason}")
     overrides = {"services": {"robot_bridge": {"pacing": "realtime"},
-                              "planner": {"backend": "zero"}, "supervisor": {"planner_backend": "zero",
-                                                                             "planner_time_limit_s": seconds + 60}}}
+                              "planner": {"backend": "zero", "runtime": {"execute_steps": 1}},  # asked at 10 Hz
+                              "supervisor": {"planner_backend": "zero", "planner_time_limit_s": seconds + 60}}}
     openpi = openpi_python()
     script = Path(__file__).with_name("openpi_transport.py")
     with tempfile.TemporaryDirectory(prefix="selfvla-remote-") as tmp, netns.two_hosts("b") as (robot, gpu):
@@ -71,20 +71,25 @@ def bench_remote(seconds: float = 20.0, trips: int = 1000) -> dict:
         server = subprocess.Popen(gpu.command(str(openpi), str(script), "--serve", str(OPENPI_PORT),
                                               "--host", gpu.address),
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        openpi_ms: dict[str, dict] = {}
         try:
-            ref = subprocess.run(robot.command(str(openpi), str(script), "--connect", str(OPENPI_PORT), "--host",
-                                               gpu.address, "--trips", str(trips)),
-                                 capture_output=True, text=True, timeout=600)
+            # back to back, and paced like the cell's observations (selfvla/bench_loop.py says why both)
+            for name, n, period in (("openpi_websocket_round_trip_ms", trips, 0.0),
+                                    ("openpi_websocket_round_trip_paced_ms", 300, 1.0 / OBS_HZ)):
+                ref = subprocess.run(robot.command(str(openpi), str(script), "--connect", str(OPENPI_PORT), "--host",
+                                                   gpu.address, "--trips", str(n), "--period-s", str(period)),
+                                     capture_output=True, text=True, timeout=600)
+                if ref.returncode != 0:
+                    raise SelfVlaError(f"openpi's transport failed: {ref.stderr[-1500:]}")
+                openpi_ms[name] = json.loads(ref.stdout.strip().splitlines()[-1])
         finally:
             server.terminate()
             server.wait(timeout=10)
-        if ref.returncode != 0:
-            raise SelfVlaError(f"openpi's transport failed: {ref.stderr[-1500:]}")
-        openpi_ms = json.loads(ref.stdout.strip().splitlines()[-1])
     zero = bus["obs_to_chunk_ms"]
+    ratios = {f"p99_ratio{'_paced' if 'paced' in name else ''}": round(zero["p99"] / ms["p99"], 2)
+              for name, ms in openpi_ms.items() if zero}
     return {"link": "veth between two network namespaces, mutual TLS, router access control",
-            "two_host_obs_to_chunk_ms": zero, "openpi_websocket_round_trip_ms": openpi_ms,
-            "p99_ratio": round(zero["p99"] / openpi_ms["p99"], 2) if zero and openpi_ms else None}
+            "two_host_obs_to_chunk_ms": zero, **openpi_ms, **ratios}
 
 
 if __name__ == "__main__":

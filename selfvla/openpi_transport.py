@@ -30,7 +30,7 @@ def serve(port: int, host: str = "127.0.0.1") -> None:
     WebsocketPolicyServer(ZeroPolicy(), host=host, port=port).serve_forever()
 
 
-def measure(port: int, jpeg_bytes: list[int], trips: int, host: str = "127.0.0.1") -> dict:
+def measure(port: int, jpeg_bytes: list[int], trips: int, host: str = "127.0.0.1", period_s: float = 0.0) -> dict:
     import numpy as np
     from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
@@ -50,18 +50,22 @@ def measure(port: int, jpeg_bytes: list[int], trips: int, host: str = "127.0.0.1
         client.infer(obs)  # warm up
     samples = []
     for _ in range(trips):
+        if period_s:
+            time.sleep(period_s)  # paced like a policy's observations: each trip starts from idle
         t0 = time.perf_counter()
         client.infer(obs)
         samples.append((time.perf_counter() - t0) * 1e3)
     x = np.sort(np.asarray(samples))
     return {"n": len(x), "p50": round(float(np.percentile(x, 50)), 3), "p99": round(float(np.percentile(x, 99)), 3),
-            "max": round(float(x[-1]), 3), "payload_bytes": int(sum(jpeg_bytes) + 21 * 8)}
+            "max": round(float(x[-1]), 3), "payload_bytes": int(sum(jpeg_bytes) + 21 * 8), "period_s": period_s}
 
 
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("--jpeg-bytes", type=int, nargs="+", default=[15000, 15000])
     parser.add_argument("--trips", type=int, default=1000)
+    parser.add_argument("--period-s", type=float, default=0.0,
+                        help="sleep this long before each trip (0: back to back)")
     parser.add_argument("--serve", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--host", default="127.0.0.1",
                         help="with --serve: the address to listen on; with --connect: the server's address")
@@ -72,7 +76,7 @@ def main() -> int:
         serve(args.serve, args.host)
         return 0
     if args.connect:
-        print(json.dumps(measure(args.connect, args.jpeg_bytes, args.trips, args.host)))
+        print(json.dumps(measure(args.connect, args.jpeg_bytes, args.trips, args.host, args.period_s)))
         return 0
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -80,7 +84,7 @@ def main() -> int:
     server = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--serve", str(port)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        print(json.dumps(measure(port, args.jpeg_bytes, args.trips)))
+        print(json.dumps(measure(port, args.jpeg_bytes, args.trips, period_s=args.period_s)))
     finally:
         server.terminate()
         server.wait(timeout=10)

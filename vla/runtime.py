@@ -56,6 +56,7 @@ class ChunkRunner:
         self.clamped_steps = 0
         self.workspace_clipped_steps = 0
         self.withheld_stops = 0
+        self._stop_token = StopTokenConfig(config.stop_threshold)
 
     @property
     def step_dt(self) -> float:
@@ -76,13 +77,14 @@ class ChunkRunner:
         if len(steps) == 0:
             return steps
         dt = self.step_dt
-        lin = np.linalg.norm(steps[:, :3], axis=1) / dt
-        ang = np.linalg.norm(steps[:, 3:6], axis=1) / dt
-        scale = np.minimum(1.0, np.minimum(self.config.max_speed / np.maximum(lin, 1e-12),
-                                           self.config.max_angular_speed / np.maximum(ang, 1e-12)))
-        if np.all(scale >= 1.0):
+        squared = steps[:, :6] ** 2
+        lin = np.sqrt(squared[:, :3].sum(axis=1)) / (self.config.max_speed * dt)  # speed over its limit
+        ang = np.sqrt(squared[:, 3:].sum(axis=1)) / (self.config.max_angular_speed * dt)
+        over = np.maximum(lin, ang)
+        if over.max() <= 1.0:
             return steps
-        self.clamped_steps += int(np.sum(scale < 1.0))
+        scale = 1.0 / np.maximum(over, 1.0)
+        self.clamped_steps += int(np.count_nonzero(over > 1.0))
         out = steps.copy()
         out[:, :6] *= scale[:, None]
         return out
@@ -106,7 +108,7 @@ class ChunkRunner:
 
     def act(self, obs: Observation) -> Decision:
         chunk = np.asarray(self.backend.infer(obs), dtype=float).reshape(-1, 7)
-        decoded = decode_chunk(chunk, StopTokenConfig(self.config.stop_threshold))
+        decoded = decode_chunk(chunk, self._stop_token)
         executable = self._inside(self._clamped(decoded.steps[: self.config.execute_steps]), obs.state.tcp_pose)
         if decoded.stopped and len(executable) == 0:
             if self.stop_needs_held_part and not obs.state.object_detected:

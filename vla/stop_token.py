@@ -47,8 +47,11 @@ class DecodedChunk:
 
 def first_stop(gripper: np.ndarray, config: StopTokenConfig = StopTokenConfig()) -> int | None:
     """Index of the first gripper value (n,) at or above the threshold, or None."""
-    gripper = _finite(np.asarray(gripper, dtype=float), "gripper values")
-    hits = np.flatnonzero(gripper >= config.threshold)
+    return _first_stop(_finite(np.asarray(gripper, dtype=float), "gripper values"), config.threshold)
+
+
+def _first_stop(gripper: np.ndarray, threshold: float) -> int | None:
+    hits = np.flatnonzero(gripper >= threshold)
     return int(hits[0]) if hits.size else None
 
 
@@ -57,9 +60,9 @@ def decode_chunk(steps: np.ndarray, config: StopTokenConfig = StopTokenConfig())
     steps = _finite(np.asarray(steps, dtype=float), "chunk")
     if steps.ndim != 2 or steps.shape[1] != GRIPPER + 1:
         raise StopTokenError(f"chunk of shape {steps.shape}, expected (n, {GRIPPER + 1})")
-    stop = first_stop(steps[:, GRIPPER], config)
+    stop = _first_stop(steps[:, GRIPPER], config.threshold)
     kept = steps[:stop].copy()
-    kept[:, GRIPPER] = np.clip(kept[:, GRIPPER], 0.0, 1.0)
+    np.clip(kept[:, GRIPPER], 0.0, 1.0, out=kept[:, GRIPPER])
     value = None if stop is None else float(steps[stop, GRIPPER])
     return DecodedChunk(kept, stop, value)
 
