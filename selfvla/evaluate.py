@@ -19,6 +19,7 @@ missing:
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import hashlib
 import json
 import math
@@ -84,6 +85,15 @@ def run_episode(session, cell, task: str, mode: str, seed: int, options: Episode
         return None, f"report lost: {exc}"
 
 
+INTERRUPT_WAIT_S = 30.0  # the longest an interrupted cell's thread is waited for (a query times out in 15 s)
+
+
+def _interrupt(thread: threading.Thread) -> None:
+    """KeyboardInterrupt in ``thread`` at its next Python instruction (a call it is blocked in returns first)."""
+    if thread.ident is not None:
+        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident), ctypes.py_object(KeyboardInterrupt))
+
+
 def run_on_cells(cells: int, open_cell: Callable, jobs: Sequence, run_job: Callable, bar: tqdm | None = None,
                  after_cell: Callable | None = None) -> tuple[dict, float]:
     """Run ``jobs`` on ``cells`` cells (``open_cell(index)``: a context manager yielding (session, cell)),
@@ -98,6 +108,8 @@ def run_on_cells(cells: int, open_cell: Callable, jobs: Sequence, run_job: Calla
     rows: dict = {}
     errors: list[BaseException] = []
     lock = threading.Lock()
+
+    finished = [threading.Event() for _ in range(max(1, min(cells, len(jobs))))]
 
     def one(index: int) -> None:
         try:
@@ -116,16 +128,30 @@ def run_on_cells(cells: int, open_cell: Callable, jobs: Sequence, run_job: Calla
                     after_cell(session, cell)
         except BaseException as exc:  # re-raised in the caller's thread
             errors.append(exc)
+        finally:
+            finished[index].set()
 
     t0 = time.monotonic()
-    # daemon threads: on SIGINT/SIGTERM the main thread's exception ends the process, and each cell's
-    # supervisord, a child that dies with it (CellProcesses.up(owned=True)), takes its services down
     threads = [threading.Thread(target=one, args=(k,), name=f"eval-cell{k}", daemon=True)
-               for k in range(max(1, min(cells, len(jobs))))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+               for k in range(len(finished))]
+    try:
+        for t in threads:
+            t.start()
+        for done in finished:  # not Thread.join: interrupted, it takes the thread for stopped (Python 3.11)
+            done.wait()
+    except BaseException:
+        # Ctrl-C or SIGTERM (cli.main makes it SystemExit) in this thread: each cell's thread is interrupted
+        # too and unwinds (its episode left, its cell brought down, its session closed) before this one goes
+        # on. A process that ends with threads still inside Zenoh calls aborts ("FATAL: exception not
+        # rethrown") instead of exiting; each cell's supervisord dies with it anyway (CellProcesses.up(owned=True)).
+        deadline = time.monotonic() + INTERRUPT_WAIT_S
+        started = [(t, done) for t, done in zip(threads, finished, strict=True) if t.ident is not None]
+        for t, done in started:
+            if not done.is_set():
+                _interrupt(t)
+        for _t, done in started:
+            done.wait(max(0.0, deadline - time.monotonic()))
+        raise
     if errors:
         raise errors[0]
     return rows, time.monotonic() - t0

@@ -1,6 +1,7 @@
 """The evaluation's statistics and its directory, without a cell."""
 
 import json
+import signal
 
 import pytest
 
@@ -55,3 +56,51 @@ def test_a_missing_report_is_its_own_row_and_runs_again_on_resume(tmp_path):
 
 def test_trial_seeds_are_reproducible_and_distinct():
     assert trial_seeds(3, 20) == trial_seeds(3, 20) and len(set(trial_seeds(3, 20))) == 20
+
+
+_INTERRUPTED_CELLS = """
+import contextlib, sys, time
+import zenoh
+from selfvla import cli
+from selfvla.evaluate import run_on_cells
+from services.common.session import in_process_config
+signal_handler = cli._exit_on_sigterm
+
+@contextlib.contextmanager
+def open_cell(index):
+    session = zenoh.open(in_process_config())
+    try:
+        yield session, index
+    finally:
+        session.close()
+        print(f"cell {index} closed", flush=True)
+
+def run_job(session, index, job):
+    print(f"cell {index} runs job {job}", flush=True)
+    while True:  # a report that never comes, asked for as wait_for_report does
+        list(session.get("nobody/answers", timeout=0.3))
+        time.sleep(0.05)
+
+import signal
+signal.signal(signal.SIGTERM, signal_handler)
+run_on_cells(2, open_cell, [0, 1, 2], run_job)
+"""
+
+
+def test_sigterm_during_an_evaluation_unwinds_every_cell_and_exits_cleanly():
+    """The cells' threads are interrupted with the main thread and close their cells and sessions; a
+    process ending with threads still inside Zenoh calls aborted ("FATAL: exception not rethrown", 134)."""
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", _INTERRUPTED_CELLS], stdout=subprocess.PIPE, text=True)
+    try:
+        started = {child.stdout.readline().split()[1] for _ in range(2)}
+        assert started == {"0", "1"}
+        child.send_signal(signal.SIGTERM)
+        out, _ = child.communicate(timeout=60)
+    finally:
+        child.kill()
+        child.wait()
+    assert child.returncode == 128 + signal.SIGTERM, out
+    assert "cell 0 closed" in out and "cell 1 closed" in out, out
