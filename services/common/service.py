@@ -189,6 +189,16 @@ class Service:
                 self._dispatch(*sub.inbox.popleft(), sub)
         return handled
 
+    def discard(self, key: str) -> int:
+        """Drop what waits unhandled in the inbox of the subscription on ``key`` (e.g. samples of a clock
+        that has just been restarted); returns how many."""
+        dropped = 0
+        for sub in self._subs:
+            if sub.key == key:
+                dropped += len(sub.inbox)
+                sub.inbox.clear()
+        return dropped
+
     def _dispatch(self, key: str, payload: bytes, sub: _Subscription) -> None:
         try:
             message = codec.decode(payload, *sub.schemas)

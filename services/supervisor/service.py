@@ -128,6 +128,7 @@ class SupervisorService(Service):
         self._operator: OperatorVariation | None = None
         self._task: str | None = None
         self._last_announce = -1e9
+        self.stale_after_reset = 0  # robot states and truths of the old clock dropped after simulation resets
         self._wall = 0.0  # monotonic time of the current loop turn
         self.state_path = Path(self.config.state_file) if self.config.state_file else None
         self._saved: tuple[int, str] | None = None  # (epoch, last report id) in the state file
@@ -214,7 +215,12 @@ class SupervisorService(Service):
         if reply is None or not reply.ok:
             self.counters.last_error = reply.message if reply is not None else self.counters.last_error
             return False
-        self.truth = self.state = None  # both belong to the old clock: the reset restarted it at zero
+        # Both belong to the old clock (the reset restarted it), and so do the states and truths still
+        # waiting in the inboxes: they arrived while this waited for the reply, which the bridge sends after
+        # them on the same link. Taken, one would date the new episode's start by the old clock (a planner
+        # time limit long past at once) and log the old episode's placed part into the new one.
+        self.truth = self.state = None
+        self.stale_after_reset += self.discard(self.keys.robot_state) + self.discard(self.keys.sim_truth)
         if options.knock_out == "placement":
             self.publish(self.keys.sim_perturb, Perturbation(kind="knock_out", at=options.knock_out))
         elif options.knock_out:
@@ -357,5 +363,6 @@ class SupervisorService(Service):
         return {"mode": m.mode.value, "epoch": m.epoch, "controller": m.controller,
                 "episode": m.episode.episode_id if m.episode else None,
                 "missing_services": sorted(set(SERVICES) - m.alive - {self.name}),
-                "last_report": self.last_report.episode_id if self.last_report else None}
+                "last_report": self.last_report.episode_id if self.last_report else None,
+                "stale_after_reset": self.stale_after_reset}
 

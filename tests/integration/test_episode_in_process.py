@@ -111,3 +111,17 @@ def test_estop_during_a_skill_stops_the_arm_and_refuses_motion_until_reset(sessi
         run = query(session, ctl, ControlRequest(command="run", task="ram", seed=2), ControlReply, 10.0)
         assert not run.ok and "reset" in run.message
         assert query(session, ctl, ControlRequest(command="reset"), ControlReply, 5.0).mode is Mode.IDLE
+
+
+def test_the_next_episode_is_not_dated_by_the_clock_before_its_reset(session):
+    """Robot states and truths published before a simulation reset (the bridge's clock runs on between
+    episodes) wait in the supervisor's inbox while it asks for the reset; taken after it, they dated the new
+    episode's start by the old clock: a planner limit long past the moment the episode began."""
+    cell = fast_cell(supervisor={"planner_time_limit_s": 8.0})
+    with start_all(session, cell, ALL):
+        first = run_episode(session, cell, "ram", seed=3)
+        assert first.final_success and first.duration_s > 8.0, first  # the clock is past the planner's limit
+        second = run_episode(session, cell, "ram", seed=4)
+    assert second.final_success, second
+    planner = second.timeline[0]
+    assert planner.mode is Mode.PLANNER and planner.t_start < 1.0 and planner.t_end - planner.t_start < 8.0, second
