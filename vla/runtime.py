@@ -83,7 +83,9 @@ class ChunkRunner:
         over = np.maximum(lin, ang)
         if over.max() <= 1.0:
             return steps
-        scale = 1.0 / np.maximum(over, 1.0)
+        # A hair inside the limit: at 10 Hz it is the bridge's own per-step limit (0.02 m), which a scaled
+        # step rounded up past would be refused for, every chunk.
+        scale = np.where(over > 1.0, (1.0 - 1e-9) / np.maximum(over, 1.0), 1.0)
         self.clamped_steps += int(np.count_nonzero(over > 1.0))
         out = steps.copy()
         out[:, :6] *= scale[:, None]

@@ -1,6 +1,9 @@
 """The policy runtime's shaping of a chunk before it is sent: speed clamps and the workspace."""
 
 import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from schemas.examples import jpeg_image, robot_state
 from schemas.messages import Observation
@@ -87,3 +90,25 @@ def test_a_planner_stop_needs_no_held_part():
     runner = ChunkRunner(FixedChunk(STOP_CHUNK), RuntimeConfig())
     runner.start("cpu", "remove the CPU", 0.0)
     assert runner.act(observation_at([0.4, 0.0, 0.3])).stop and runner.stopped
+
+
+@settings(max_examples=300)
+@given(arrays(np.float64, (6, 3), elements=st.floats(-0.2, 0.2, allow_nan=False)),
+       st.sampled_from([10.0, 30.0]))
+def test_a_clamped_step_is_inside_the_bridges_servo_limits(translations, rate_hz):
+    """The runtime's speed clamp at 10 Hz is the bridge's per-step limit itself (0.2 m/s x 0.1 s = 0.02 m):
+    a scaled step rounded up past it was refused, chunk after chunk (4,570 refusals in one end-to-end
+    episode)."""
+    from services.robot_bridge.motion.errors import InvalidChunk
+    from services.robot_bridge.motion.limits import MotionLimits
+    from services.robot_bridge.motion.servo import make_chunk
+
+    chunk = np.zeros((6, 7))
+    chunk[:, :3] = translations
+    runner = ChunkRunner(FixedChunk(chunk), RuntimeConfig(rate_hz=rate_hz, execute_steps=6))
+    steps = runner.act(observation_at([0.3, -0.4, 0.3])).steps
+    try:
+        make_chunk(steps[:, :6], steps[:, 6], runner.step_dt, np.array([0.3, -0.4, 0.3, np.pi, 0.0, 0.0]),
+                   MotionLimits())
+    except InvalidChunk as exc:
+        raise AssertionError(f"{exc}: {np.linalg.norm(steps[:, :3], axis=1).max()!r}") from None
