@@ -26,8 +26,9 @@ from selfvla.bus_client import CellUnreachable, query, tool_session
 from selfvla.ctl import start_episode, wait_for_report
 from selfvla.procman import scratch_cell
 from services.common.config import repo_root
+from services.robot_bridge.service import BridgeConfig
 
-OBS_HZ = 30.0  # the bridge's observation rate (robot_bridge.core.obs_hz in the cell config)
+OBS_HZ = BridgeConfig().core.obs_hz  # the rate the bridge publishes observations at
 
 
 class _Clock:

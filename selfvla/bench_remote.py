@@ -72,10 +72,11 @@ def bench_remote(seconds: float = 20.0, trips: int = 1000) -> dict:
                                               "--host", gpu.address),
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         openpi_ms: dict[str, dict] = {}
+        # back to back, and paced like the cell's observations (selfvla/bench_loop.py says why both)
+        yardsticks = (("openpi_websocket_round_trip_ms", "p99_ratio", trips, 0.0),
+                      ("openpi_websocket_round_trip_paced_ms", "p99_ratio_paced", 300, 1.0 / OBS_HZ))
         try:
-            # back to back, and paced like the cell's observations (selfvla/bench_loop.py says why both)
-            for name, n, period in (("openpi_websocket_round_trip_ms", trips, 0.0),
-                                    ("openpi_websocket_round_trip_paced_ms", 300, 1.0 / OBS_HZ)):
+            for name, _ratio, n, period in yardsticks:
                 ref = subprocess.run(robot.command(str(openpi), str(script), "--connect", str(OPENPI_PORT), "--host",
                                                    gpu.address, "--trips", str(n), "--period-s", str(period)),
                                      capture_output=True, text=True, timeout=600)
@@ -86,8 +87,7 @@ def bench_remote(seconds: float = 20.0, trips: int = 1000) -> dict:
             server.terminate()
             server.wait(timeout=10)
     zero = bus["obs_to_chunk_ms"]
-    ratios = {f"p99_ratio{'_paced' if 'paced' in name else ''}": round(zero["p99"] / ms["p99"], 2)
-              for name, ms in openpi_ms.items() if zero}
+    ratios = {ratio: round(zero["p99"] / openpi_ms[name]["p99"], 2) for name, ratio, _n, _p in yardsticks if zero}
     return {"link": "veth between two network namespaces, mutual TLS, router access control",
             "two_host_obs_to_chunk_ms": zero, **openpi_ms, **ratios}
 

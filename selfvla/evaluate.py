@@ -90,8 +90,7 @@ INTERRUPT_WAIT_S = 30.0  # the longest an interrupted cell's thread is waited fo
 
 def _interrupt(thread: threading.Thread) -> None:
     """KeyboardInterrupt in ``thread`` at its next Python instruction (a call it is blocked in returns first)."""
-    if thread.ident is not None:
-        ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident), ctypes.py_object(KeyboardInterrupt))
+    ctypes.pythonapi.PyThreadState_SetAsyncExc(ctypes.c_ulong(thread.ident), ctypes.py_object(KeyboardInterrupt))
 
 
 def run_on_cells(cells: int, open_cell: Callable, jobs: Sequence, run_job: Callable, bar: tqdm | None = None,

@@ -81,14 +81,14 @@ class ChunkRunner:
         lin = np.sqrt(squared[:, :3].sum(axis=1)) / (self.config.max_speed * dt)  # speed over its limit
         ang = np.sqrt(squared[:, 3:].sum(axis=1)) / (self.config.max_angular_speed * dt)
         over = np.maximum(lin, ang)
-        if over.max() <= 1.0:
+        fast = over > 1.0
+        if not fast.any():
             return steps
+        self.clamped_steps += int(fast.sum())
+        out = steps.copy()
         # A hair inside the limit: at 10 Hz it is the bridge's own per-step limit (0.02 m), which a scaled
         # step rounded up past would be refused for, every chunk.
-        scale = np.where(over > 1.0, (1.0 - 1e-9) / np.maximum(over, 1.0), 1.0)
-        self.clamped_steps += int(np.count_nonzero(over > 1.0))
-        out = steps.copy()
-        out[:, :6] *= scale[:, None]
+        out[fast, :6] *= ((1.0 - 1e-9) / over[fast])[:, None]
         return out
 
     def _inside(self, steps: np.ndarray, tcp_pose) -> np.ndarray:

@@ -440,7 +440,6 @@ class BridgeService(Service):
         """Capture the cameras and the state now; the render thread rasterises the images while the
         simulation steps on, and ``_publish_rendered`` sends the observation once they are done. Real
         cameras capture in their own threads: their newest frames go out at once."""
-        ask_policy = ask_policy and self.config.pacing == "fast"
         if not ask_policy and not self._obs_pub.matching_status.matching:
             return  # nobody listens: skip the rendering (an asked policy may not have subscribed yet)
         self._obs_slot += 1
