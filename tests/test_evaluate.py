@@ -64,7 +64,13 @@ import zenoh
 from selfvla import cli
 from selfvla.evaluate import run_on_cells
 from services.common.session import in_process_config
+import threading
 signal_handler = cli._exit_on_sigterm
+printing = threading.Lock()
+
+def say(line):
+    with printing:  # print from two threads can put two lines on one
+        print(line, flush=True)
 
 @contextlib.contextmanager
 def open_cell(index):
@@ -73,10 +79,10 @@ def open_cell(index):
         yield session, index
     finally:
         session.close()
-        print(f"cell {index} closed", flush=True)
+        say(f"cell {index} closed")
 
 def run_job(session, index, job):
-    print(f"cell {index} runs job {job}", flush=True)
+    say(f"cell {index} runs job {job}")
     while True:  # a report that never comes, asked for as wait_for_report does
         list(session.get("nobody/answers", timeout=0.3))
         time.sleep(0.05)
@@ -93,14 +99,15 @@ def test_sigterm_during_an_evaluation_unwinds_every_cell_and_exits_cleanly():
     import subprocess
     import sys
 
-    child = subprocess.Popen([sys.executable, "-c", _INTERRUPTED_CELLS], stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen([sys.executable, "-c", _INTERRUPTED_CELLS], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
     try:
-        started = {child.stdout.readline().split()[1] for _ in range(2)}
-        assert started == {"0", "1"}
+        started = [child.stdout.readline() for _ in range(2)]
         child.send_signal(signal.SIGTERM)
-        out, _ = child.communicate(timeout=60)
+        out, err = child.communicate(timeout=60)
     finally:
         child.kill()
         child.wait()
-    assert child.returncode == 128 + signal.SIGTERM, out
-    assert "cell 0 closed" in out and "cell 1 closed" in out, out
+    assert sorted(line.split()[1:2] for line in started) == [["0"], ["1"]], (started, err)
+    assert child.returncode == 128 + signal.SIGTERM, (out, err)
+    assert "cell 0 closed" in out and "cell 1 closed" in out, (out, err)
