@@ -12,7 +12,7 @@ from schemas.errors import ConfigError
 from schemas.messages import EpisodeOptions
 from selfvla.bus_client import tool_session
 from selfvla.ctl import print_report, report_json, start_episode, wait_for_report
-from selfvla.procman import CellProcesses
+from selfvla.procman import CellProcesses, ProcessManagerError
 from services.common.config import default_config_path, load_config, write_derived_config
 from vla.checkpoints import SHIPPED_DIR
 
@@ -67,6 +67,12 @@ def running_cell(args, quiet: bool, index: int = 0) -> Iterator:
         overrides.update(cell=f"cell{index}", zenoh={"endpoint": f"{host}:{int(port) + index}"})
         run_dir = str(CellProcesses.for_profile("sim").run_dir / f"cell{index}")
     procs = CellProcesses.for_profile("sim", run_dir=run_dir)
+    if (pid := procs.supervisord_pid()) is not None:
+        # another command's cell (`selfvla up`, or a demo or an evaluation still running): taken over, it
+        # would run with that cell's config and be brought down under its owner at the end
+        raise ProcessManagerError(
+            f"a cell is already up in {procs.run_dir} (supervisord pid {pid}): wait for the command that "
+            "started it, or `selfvla down` it (a cell of `selfvla up` runs episodes with `selfvla-ctl run`)")
     # A cell for this command only starts from a clean supervisor state (an estop latched in an earlier
     # demo stays with that demo), kept apart from a `selfvla up` cell's in the same run directory.
     state = procs.run_dir / "demo-supervisor-state.json"

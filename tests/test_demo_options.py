@@ -48,3 +48,22 @@ def test_ctl_run_draws_the_carry_failure_of_its_phase_as_eval_does():
     assert run_options(parser.parse_args(["run", "--task", "ram", "--knock-out"])) == {"knock_out": "any"}
     args = parser.parse_args(["run", "--task", "cpu", "--knock-out", "--knock-out-phase", "descent"])
     assert run_options(args) == {"knock_out": "descent"}
+
+
+def test_a_command_does_not_take_over_a_cell_another_command_runs(tmp_path, monkeypatch):
+    """A second `selfvla eval` beside a running one used its cell (episodes refused: "cannot run in mode
+    e2e") and brought it down at its end, losing the first one's report: now it refuses before it
+    touches that cell's config or state."""
+    import os
+
+    from selfvla.demo import running_cell
+    from selfvla.procman import ProcessManagerError
+
+    monkeypatch.setenv("SELFVLA_RUN_DIR", str(tmp_path))
+    (tmp_path / "supervisord.pid").write_text(str(os.getpid()))  # a live supervisord, as its pid file says
+    state = tmp_path / "demo-supervisor-state.json"
+    state.write_text("{}")
+    args = build_parser().parse_args(["eval", "--task", "cpu"])
+    with pytest.raises(ProcessManagerError, match="already up"), running_cell(args, quiet=True):
+        pass
+    assert state.exists() and not (tmp_path / "demo-cell.yaml").exists()
