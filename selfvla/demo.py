@@ -21,9 +21,11 @@ LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", 
            for hz in (10, 30)}
 
 
-# In fast pacing the demo's and the evaluation's cells render every third observation (10 Hz, the rollout
-# videos' rate) and each one a policy is asked: the policies see what they would at 30 Hz.
-FILM_EVERY = 3
+# In fast pacing the demo's and the evaluation's cells render every sixth observation (5 Hz, the rollout
+# videos' rate) and each one a policy is asked: the policies see what they would at 30 Hz. Rendering is
+# most of a simulated episode's cost: at every third (10 Hz) an end-to-end episode that runs to its
+# 240 s limit took 75 s, at every sixth 65 s (the same episode).
+FILM_EVERY = 6
 
 
 def policy_overrides(backend: str, hz: int, stop_offset_mm: float = 0.0, planner_checkpoint: str | None = None) -> dict:
@@ -47,7 +49,7 @@ def policy_overrides(backend: str, hz: int, stop_offset_mm: float = 0.0, planner
 def cell_overrides(args) -> dict:
     policies = policy_overrides(args.planner, args.hz, args.stop_offset_mm, getattr(args, "planner_checkpoint", None))
     return {"services": {
-        # a third of the 30 Hz stream (the evaluation films at 10 Hz), and every observation a policy is asked
+        # a sixth of the 30 Hz stream (the evaluation films at 5 Hz), and every observation a policy is asked
         "robot_bridge": {"pacing": args.pacing, "fast_obs_every": FILM_EVERY},
         **policies,
         "supervisor": {"planner_backend": args.planner, "corrector_backend": args.planner, "sim_split": args.split},

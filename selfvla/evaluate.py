@@ -315,7 +315,7 @@ class RolloutFilm:
     """The observations a cell publishes, kept for one episode at a time: the JPEGs (both cameras) of
     one observation per ``period_s`` of robot time, written as one side-by-side MP4 on request.
     Subscribing makes the bridge render observations for the whole episode, skill included (in fast
-    pacing a third of them: ``selfvla.demo.FILM_EVERY``)."""
+    pacing a sixth of them: ``selfvla.demo.FILM_EVERY``)."""
 
     def __init__(self, session, cell, period_s: float = 0.1, max_frames: int = 6000):
         self.period_s, self.max_frames = period_s, max_frames
