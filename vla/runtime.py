@@ -43,7 +43,8 @@ class Decision:
 class ChunkRunner:
     """``stop_needs_held_part``: the corrector's stop token says "regrasped"; it counts only while the
     gripper reports a part held (gOBJ 2, what a real 2F-85 gives). A stop on empty fingers is withheld
-    (counted) and the policy goes on acting, instead of handing the skill a gripper with nothing in it."""
+    (counted): the arm holds for one step and the policy goes on acting, instead of handing the skill a
+    gripper with nothing in it."""
 
     def __init__(self, backend: PolicyBackend, config: RuntimeConfig, workspace: Workspace | None = None,
                  stop_needs_held_part: bool = False):
@@ -114,9 +115,14 @@ class ChunkRunner:
         executable = self._inside(self._clamped(decoded.steps[: self.config.execute_steps]), obs.state.tcp_pose)
         if decoded.stopped and len(executable) == 0:
             if self.stop_needs_held_part and not obs.state.object_detected:
+                # Answered with one step of holding still, the gripper as commanded: the bridge asks again
+                # when it has run, as after any chunk. Answered with nothing, a fast-paced simulation waited
+                # out its 2 s for the answer, and a real arm's servo watchdog stopped it.
                 self.withheld_stops += 1
-                self._next_t = obs.t  # ask again on the next observation
-                return Decision(None, False)
+                hold = np.zeros((1, 7))
+                hold[0, 6] = obs.state.gripper_command
+                self._next_t = obs.t + self.step_dt
+                return Decision(hold, False)
             self.stopped = True
             return Decision(None, True, decoded.stop_value)
         self._next_t = obs.t + len(executable) * self.step_dt

@@ -79,8 +79,12 @@ def test_a_stop_on_empty_fingers_is_withheld_when_the_stop_needs_a_held_part():
     empty = observation_at([0.4, 0.0, 0.3])
     assert not empty.state.object_detected
     decision = runner.act(empty)
-    assert not decision.stop and decision.steps is None and not runner.stopped and runner.withheld_stops == 1
-    assert runner.due(empty)  # asked again on the next observation
+    assert not decision.stop and not runner.stopped and runner.withheld_stops == 1
+    # answered with one step of holding still (a bridge waiting for the answer is not left waiting)
+    assert decision.steps.tolist() == [[0.0] * 6 + [empty.state.gripper_command]]
+    holding = empty.model_copy(update={"state": empty.state.model_copy(update={"motion": "servo"})})
+    assert not runner.due(holding)
+    assert runner.due(holding.model_copy(update={"t": empty.t + runner.step_dt}))  # once the hold has run
     held = empty.model_copy(update={"state": empty.state.model_copy(update={"object_detected": True})})
     decision = runner.act(held)
     assert decision.stop and runner.stopped and runner.withheld_stops == 1
