@@ -90,6 +90,7 @@ def approach_probe(checkpoint: str, task: str, trials: int, seed: int, split: st
             "clamped_steps": sum(p.get("clamped_steps", 0) for p in planner),
             "refused_commands": sum(b.get("rejected") or 0 for b in bridge), "wall_s": round(wall, 1),
             "chunks_accepted": sum(b.get("extra", {}).get("accepted", 0) for b in bridge),
+            "policy_waits_timed_out": sum(b.get("extra", {}).get("policy_waits_timed_out", 0) for b in bridge),
             "episodes": rows}
 
 

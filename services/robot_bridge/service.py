@@ -136,10 +136,7 @@ class BridgeService(Service):
         # refused, have run out (its observation's time plus its steps): the runtime asks its backend again.
         self._policy_chunk_end = 0.0
         self.policy_waits_timed_out = 0  # fast pacing: waits for a policy's answer that ran out (fast_wait_s)
-        # Fast pacing: the epoch a policy took control at, the last observation published before, and the
-        # answers to those earlier observations not applied (see _apply)
-        self._control_epoch, self._control_obs_seq = -1, -1
-        self.early_chunks_skipped = 0
+        self.unasked_chunks_skipped = 0  # fast pacing: a policy's chunks that answered no asked observation
         self.motion_refusals = 0  # the sequence of the refusals announced on robot/events/rejected
         self._obs_slot = 0  # observation periods someone listened in (fast_obs_every counts them)
         self._wall0 = time.monotonic()
@@ -221,15 +218,16 @@ class BridgeService(Service):
         answers = isinstance(command, ServoChunk) and self._awaiting_obs is not None \
             and command.obs_seq >= self._awaiting_obs  # the awaited policy answer (fast pacing)
         if isinstance(command, ServoChunk) and command.source == self.core.authority.controller:
+            if self.config.pacing == "fast" and not answers:
+                # Not the answer to the observation the bridge asked: one from before this bridge applied
+                # the policy's control (which of the two heard the announcement first), one the runtime
+                # found due while the arm rested after a refusal, one that came after the wait for it ran
+                # out. When it arrives is a race, so it is not applied: the arm stays at rest, which makes
+                # the runtime due at the observation the bridge asks next.
+                self.unasked_chunks_skipped += 1
+                return
             # answered: the controller's runtime asks again when these steps have run out
             self._policy_chunk_end = obs_t + len(command.steps) * command.dt
-            if self.config.pacing == "fast" and 0 < command.obs_seq <= self._control_obs_seq:
-                # An answer to an observation from before this bridge applied the policy's control: when it
-                # arrives depends on which of the two heard the announcement first, so in fast pacing it is
-                # not applied (the runtime asks again when the arm rests or these steps have run out, and
-                # the bridge waits for that answer): the episode does not depend on that race.
-                self.early_chunks_skipped += 1
-                return
         try:
             apply(command)
         except CommandRefused as exc:
@@ -272,8 +270,6 @@ class BridgeService(Service):
             self._publish_truth()  # the regrasp plan now, not at the truth's next period
         if a.controller not in POLICY_ROLES:
             self._awaiting_obs = None
-        elif a.epoch != self._control_epoch:
-            self._control_epoch, self._control_obs_seq = a.epoch, self._obs_seq
 
     def _on_liveliness(self, service: str, alive: bool) -> None:
         if alive:
@@ -541,7 +537,7 @@ class BridgeService(Service):
         c = self.core
         return {"backend": self.config.backend, "pacing": self.config.pacing, "accepted": self.accepted,
                 "policy_waits_timed_out": self.policy_waits_timed_out,
-                "early_chunks_skipped": self.early_chunks_skipped, "awaited_obs_resent": self.awaited_obs_resent,
+                "unasked_chunks_skipped": self.unasked_chunks_skipped, "awaited_obs_resent": self.awaited_obs_resent,
                 "mode_holds_timed_out": self.mode_holds_timed_out,
                 "robot_time": round(c.robot.time, 4), "motion": c.motion_state.value,
                 "mode": c.authority.mode, "epoch": c.authority.epoch, "controller": c.authority.controller,

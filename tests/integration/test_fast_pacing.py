@@ -3,6 +3,8 @@ depend on how long inference takes (the machine's load): the same placement give
 
 import time
 
+import numpy as np
+
 from selfvla.bench_policy import approach_probe
 from vla.backends.torch_policy import TorchBackend
 
@@ -45,3 +47,97 @@ def test_rendering_a_third_of_the_stream_drives_the_same_episode():
     third = approach_probe("planner_10hz", "ram", trials=1, seed=11, progress=False,
                            bridge={"fast_obs_every": 3})["episodes"][0]
     assert full["stop_error"] is not None and full["stop_error"] == third["stop_error"], (full, third)
+
+
+
+def _every_third_chunk_refused(infer):
+    """A planner one chunk in three of which starts with a 3 cm step: let through by its runtime (its
+    speed clamp raised to 0.5 m/s), refused by the bridge (2 cm a step at most)."""
+    calls = [0]
+
+    def refused_now_and_then(self, obs):
+        chunk = np.array(infer(self, obs), dtype=float)
+        calls[0] += 1
+        if calls[0] % 3 == 0 and chunk[0, 6] < 200.0:  # not the stop token
+            chunk[0, :3] = [0.03, 0.0, 0.0]
+        return chunk
+
+    return refused_now_and_then
+
+
+def test_a_policy_whose_chunks_are_refused_drives_the_same_episode_slow_or_fast(monkeypatch):
+    """A refused chunk holds the arm one observation period before the policy is asked again: a slow
+    planner whose chunks are refused now and then drives the same episode as a fast one, and the bridge
+    never waits out its wait for an answer."""
+    raised_clamp = {"runtime": {"rate_hz": 10.0, "max_speed": 0.5}}
+    infer = TorchBackend.infer
+    monkeypatch.setattr(TorchBackend, "infer", _every_third_chunk_refused(infer))
+    fast = approach_probe("planner_10hz", "ram", trials=1, seed=11, progress=False, planner=raised_clamp)
+
+    def slow(self, obs):
+        time.sleep(0.05)
+        return infer(self, obs)
+
+    monkeypatch.setattr(TorchBackend, "infer", _every_third_chunk_refused(slow))
+    late = approach_probe("planner_10hz", "ram", trials=1, seed=11, progress=False, planner=raised_clamp)
+    assert fast["refused_commands"] > 0 and fast["stopped"] == 1, fast  # the case under test happened
+    assert fast["policy_waits_timed_out"] == late["policy_waits_timed_out"] == 0, (fast, late)
+    assert late["refused_commands"] == fast["refused_commands"], (fast, late)
+    assert late["chunks_accepted"] == fast["chunks_accepted"], (fast, late)
+    assert late["episodes"][0]["duration_s"] == fast["episodes"][0]["duration_s"], (fast, late)
+    assert late["episodes"][0]["stop_error"] == fast["episodes"][0]["stop_error"], (fast, late)
+
+
+def test_a_chunk_answering_an_observation_the_bridge_did_not_ask_is_not_applied():
+    """Fast pacing: the bridge asks the policy in control at the observations its runtime finds due and
+    applies the answers to those. A chunk answering another one (an observation published while the
+    last chunk ran) arrives when the machine's load lets it: applied then, where the arm went would
+    depend on that race."""
+    import zenoh
+
+    from schemas import codec
+    from schemas.messages import (
+        Mode,
+        ModeAnnouncement,
+        Observation,
+        RobotState,
+        ServiceStatus,
+        ServoChunk,
+        StatusQuery,
+    )
+    from selfvla.bus_client import query
+
+    from .bridge_driver import bridge_driver
+
+    with bridge_driver() as d:
+        d.reset("ram", "test", 3)
+        obs_sub = d.session.declare_subscriber(d.keys.robot_obs, zenoh.handlers.FifoChannel(256))
+        state_sub = d.session.declare_subscriber(d.keys.robot_state, zenoh.handlers.RingChannel(1))
+        d.epoch += 1
+        d.session.put(d.keys.supervisor_mode, codec.encode(ModeAnnouncement(
+            mode=Mode.PLANNER, epoch=d.epoch, controller="planner", t=0.0)))
+
+        def next_obs(timeout=20.0) -> Observation:
+            sample, deadline = None, time.monotonic() + timeout
+            while sample is None and time.monotonic() < deadline:
+                sample = obs_sub.try_recv()
+                time.sleep(0.001)
+            assert sample is not None, "no observation"
+            return codec.decode(sample.payload.to_bytes(), Observation)
+
+        def chunk(obs: Observation, dx: float, dy: float) -> bytes:
+            return codec.encode(ServoChunk(source="planner", epoch=d.epoch, obs_seq=obs.seq, dt=0.1,
+                                           policy="test", steps=[[dx, dy, 0.0, 0.0, 0.0, 0.0, 0.0]] * 4))
+
+        asked = next_obs()  # the clock stands until it is answered
+        start = np.array(asked.state.tcp_pose[:3])
+        d.session.put(d.keys.cmd_servo, chunk(asked, 0.005, 0.0))  # 2 cm along x
+        while (later := next_obs()).seq == asked.seq:  # the awaited observation sent again
+            pass
+        d.session.put(d.keys.cmd_servo, chunk(later, 0.0, -0.005))  # 2 cm along -y: not asked for
+        time.sleep(3.0)  # the bridge waits out its wait for the next answer, which never comes
+        state = codec.decode(state_sub.recv().payload.to_bytes(), RobotState)
+        status = query(d.session, d.keys.service_status("robot_bridge"), StatusQuery(), ServiceStatus, 10.0)
+        moved = np.array(state.tcp_pose[:3]) - start
+        assert abs(moved[0] - 0.02) < 0.003 and abs(moved[1]) < 0.003, moved
+        assert status.extra["unasked_chunks_skipped"] == 1, status.extra
