@@ -21,8 +21,18 @@ from .episodes import fast_cell
 
 @pytest.fixture
 def bridge_on_bus():
+    yield from _bridge_with_the_planner_in_control(fast_cell())
+
+
+@pytest.fixture
+def realtime_bridge_on_bus():
+    """For chunks sent unasked: in fast pacing the bridge applies only a policy's answers to the
+    observations it asked (tests/integration/test_fast_pacing.py)."""
+    yield from _bridge_with_the_planner_in_control(load_config(None))
+
+
+def _bridge_with_the_planner_in_control(cell):
     session = zenoh.open(in_process_config())
-    cell = fast_cell()
     with start_all(session, cell, (BridgeService,)) as (bridge,):
         rejected = session.declare_subscriber(cell.keys.event_rejected, zenoh.handlers.FifoChannel(16))
         session.put(cell.keys.supervisor_mode, codec.encode(
@@ -41,8 +51,8 @@ def _rejection(sub, timeout=20.0) -> CommandRejected:
     raise AssertionError("no rejection event")
 
 
-def test_servo_chunk_leaving_the_workspace_is_refused(bridge_on_bus):
-    session, cell, bridge, rejected = bridge_on_bus
+def test_servo_chunk_leaving_the_workspace_is_refused(realtime_bridge_on_bus):
+    session, cell, bridge, rejected = realtime_bridge_on_bus
     down = [[0.0, 0.0, -0.02, 0.0, 0.0, 0.0, 0.0]] * 40  # 80 cm down: through the table
     session.put(cell.keys.cmd_servo, codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.1, steps=down)))
     event = _rejection(rejected)
@@ -50,8 +60,8 @@ def test_servo_chunk_leaving_the_workspace_is_refused(bridge_on_bus):
     assert bridge.counters.rejected_by_reason["workspace"] == 1 and not bridge.core.moving
 
 
-def test_too_fast_servo_chunk_is_refused(bridge_on_bus):
-    session, cell, bridge, rejected = bridge_on_bus
+def test_too_fast_servo_chunk_is_refused(realtime_bridge_on_bus):
+    session, cell, bridge, rejected = realtime_bridge_on_bus
     fast = [[0.02, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]] * 3  # 2 m/s at dt 0.01
     session.put(cell.keys.cmd_servo,
                 codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.01, steps=fast)))
@@ -70,8 +80,8 @@ def test_path_beyond_speed_limit_is_refused(bridge_on_bus):
     assert "beyond" in _rejection(rejected).reason
 
 
-def test_servo_stream_that_goes_quiet_is_stopped_by_the_watchdog(bridge_on_bus):
-    session, cell, bridge, _ = bridge_on_bus
+def test_servo_stream_that_goes_quiet_is_stopped_by_the_watchdog(realtime_bridge_on_bus):
+    session, cell, bridge, _ = realtime_bridge_on_bus
     step = [[0.002, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
     session.put(cell.keys.cmd_servo, codec.encode(ServoChunk(source="planner", epoch=1, obs_seq=0, dt=0.5, steps=step)))
     assert wait_until(lambda: bridge.core.executor.state is MotionState.SERVO)

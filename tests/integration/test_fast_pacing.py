@@ -129,7 +129,11 @@ def test_a_chunk_answering_an_observation_the_bridge_did_not_ask_is_not_applied(
             return codec.encode(ServoChunk(source="planner", epoch=d.epoch, obs_seq=obs.seq, dt=0.1,
                                            policy="test", steps=[[dx, dy, 0.0, 0.0, 0.0, 0.0, 0.0]] * 4))
 
-        asked = next_obs()  # the clock stands until it is answered
+        # The asked observation is the one sent again (the clock stands until it is answered); those before
+        # it went out before the bridge applied the planner's control.
+        seen: set[int] = set()
+        while (asked := next_obs()).seq not in seen:
+            seen.add(asked.seq)
         start = np.array(asked.state.tcp_pose[:3])
         d.session.put(d.keys.cmd_servo, chunk(asked, 0.005, 0.0))  # 2 cm along x
         while (later := next_obs()).seq == asked.seq:  # the awaited observation sent again
