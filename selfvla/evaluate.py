@@ -506,8 +506,9 @@ def start_column(args, task: str, mode: str, out: Path, resume: bool) -> tuple[E
 
 
 def run_eval(args) -> int:
-    from selfvla.demo import running_cell
+    from selfvla.demo import refuse_if_cells_up, running_cell
 
+    refuse_if_cells_up(range(args.cells))  # before the evaluation's directory is made
     spec, out = start_column(args, args.task, args.mode, Path(args.out) if args.out else default_out("eval"),
                              args.resume)
     if not args.json:

@@ -53,7 +53,7 @@ def test_ctl_run_draws_the_carry_failure_of_its_phase_as_eval_does():
 def test_a_command_does_not_take_over_a_cell_another_command_runs(tmp_path, monkeypatch):
     """A second `selfvla eval` beside a running one used its cell (episodes refused: "cannot run in mode
     e2e") and brought it down at its end, losing the first one's report: now it refuses before it
-    touches that cell's config or state."""
+    touches that cell's config or state, and an evaluation before it makes its directory."""
     import os
 
     from selfvla.demo import running_cell
@@ -63,7 +63,10 @@ def test_a_command_does_not_take_over_a_cell_another_command_runs(tmp_path, monk
     (tmp_path / "supervisord.pid").write_text(str(os.getpid()))  # a live supervisord, as its pid file says
     state = tmp_path / "demo-supervisor-state.json"
     state.write_text("{}")
-    args = build_parser().parse_args(["eval", "--task", "cpu"])
+    args = build_parser().parse_args(["eval", "--task", "cpu", "--out", str(tmp_path / "eval")])
     with pytest.raises(ProcessManagerError, match="already up"), running_cell(args, quiet=True):
         pass
     assert state.exists() and not (tmp_path / "demo-cell.yaml").exists()
+    with pytest.raises(ProcessManagerError, match="already up"):
+        args.fn(args)
+    assert not (tmp_path / "eval").exists()  # refused before the evaluation's directory is made
