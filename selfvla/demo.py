@@ -22,9 +22,9 @@ LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", 
 
 
 # In fast pacing the demo's and the evaluation's cells render every sixth observation (5 Hz, the rollout
-# videos' rate) and each one a policy is asked: the policies see what they would at 30 Hz. Rendering is
-# most of a simulated episode's cost: at every third (10 Hz) an end-to-end episode that runs to its
-# 240 s limit took 75 s, at every sixth 65 s (the same episode).
+# videos' rate) and each one a policy is asked: the policies see what they would at 30 Hz. At every
+# third (10 Hz films) an end-to-end episode that runs to its 240 s limit took 60 s of wall time, at
+# every sixth 50 s (the same episode, the same outcome).
 FILM_EVERY = 6
 
 
