@@ -19,7 +19,8 @@ COLLISION_GROUP = 3
 # Mesa's CPU rasteriser (llvmpipe, what EGL gives without a GPU) splits each frame over a thread per core;
 # a 256x256 frame is too small for that to pay: one thread takes a fifth to a third less CPU per
 # observation (0.8-1.1 ms against 1.0-1.6 ms for both cameras, here) at the same latency, CPU that a
-# second cell or the policies beside it need (a single cell's episode is no faster for it). Read when the first GL context is made; a GPU driver ignores it.
+# second cell or the policies beside it need (a single cell's episode is no faster for it). Read when
+# the first GL context is made; a GPU driver ignores it.
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
 
