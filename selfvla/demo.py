@@ -56,20 +56,24 @@ def cell_overrides(args) -> dict:
     }}
 
 
-def _run_dir(index: int) -> str | None:
-    """Cell ``index``'s run directory (the default one for the first)."""
-    return str(CellProcesses.for_profile("sim").run_dir / f"cell{index}") if index else None
+def _cell_processes(index: int, config: str | None = None) -> CellProcesses:
+    """Cell ``index``'s processes: the default run directory for the first, ``cell<index>`` in it for another."""
+    run_dir = str(CellProcesses.for_profile("sim").run_dir / f"cell{index}") if index else None
+    return CellProcesses.for_profile("sim", config, run_dir=run_dir)
+
+
+def _refuse_if_up(procs: CellProcesses) -> None:
+    if (pid := procs.supervisord_pid()) is not None:
+        raise ProcessManagerError(
+            f"a cell is already up in {procs.run_dir} (supervisord pid {pid}): wait for the command that "
+            "started it, or `selfvla down` it (a cell of `selfvla up` runs episodes with `selfvla-ctl run`)")
 
 
 def refuse_if_cells_up(indices) -> None:
     """Raise unless cells ``indices`` are down: another command's (`selfvla up`, or a demo or an evaluation
     still running), taken over, would run with that cell's config and be brought down under its owner."""
     for index in indices:
-        procs = CellProcesses.for_profile("sim", run_dir=_run_dir(index))
-        if (pid := procs.supervisord_pid()) is not None:
-            raise ProcessManagerError(
-                f"a cell is already up in {procs.run_dir} (supervisord pid {pid}): wait for the command that "
-                "started it, or `selfvla down` it (a cell of `selfvla up` runs episodes with `selfvla-ctl run`)")
+        _refuse_if_up(_cell_processes(index))
 
 
 @contextlib.contextmanager
@@ -78,20 +82,19 @@ def running_cell(args, quiet: bool, index: int = 0) -> Iterator:
     ``index`` > 0: another cell beside the first, with its own cell id, endpoint and run directory."""
     base = args.config or default_config_path("sim")
     overrides = cell_overrides(args)
-    run_dir = _run_dir(index)
     if index:
         endpoint = load_config(base).zenoh.endpoint
         host, port = endpoint.rsplit(":", 1)
         overrides.update(cell=f"cell{index}", zenoh={"endpoint": f"{host}:{int(port) + index}"})
-    refuse_if_cells_up([index])
-    procs = CellProcesses.for_profile("sim", run_dir=run_dir)
+    procs = _cell_processes(index)
+    _refuse_if_up(procs)
     # A cell for this command only starts from a clean supervisor state (an estop latched in an earlier
     # demo stays with that demo), kept apart from a `selfvla up` cell's in the same run directory.
     state = procs.run_dir / "demo-supervisor-state.json"
     state.unlink(missing_ok=True)
     overrides["services"]["supervisor"]["state_file"] = str(state)
     config = write_derived_config(base, overrides, procs.run_dir / "demo-cell.yaml")
-    procs = CellProcesses.for_profile("sim", str(config), run_dir=run_dir)
+    procs = _cell_processes(index, str(config))
     if not quiet:
         print(f"bringing the cell up ({args.planner} policies at {args.hz} Hz, {args.pacing} pacing) ...")
     try:

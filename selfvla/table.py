@@ -131,14 +131,20 @@ def success_figure(cols: list[Column], path: Path) -> None:
     plt.close(fig)
 
 
+def _supervised_cell(cell_args, index: int):
+    from selfvla.demo import running_cell
+
+    return running_cell(cell_args, quiet=True, index=index)
+
+
 def run_table(args, open_cell=None) -> int:
     """``open_cell(cell_args, index)``: a context manager yielding (session, cell) for a cell run with
     ``cell_args`` (default: the cell under supervisord, as `selfvla eval` runs it)."""
-    from selfvla.demo import refuse_if_cells_up, running_cell
+    from selfvla.demo import refuse_if_cells_up
 
     if open_cell is None:
         refuse_if_cells_up(range(args.cells))  # before the table's directories are made
-    open_cell = open_cell or (lambda cell_args, k: running_cell(cell_args, quiet=True, index=k))
+        open_cell = _supervised_cell
     root = Path(args.out) if args.out else default_out("table")
     cols = columns(args.with_paper8, args.tasks, args.modes, args.rates)
     for c in cols:

@@ -59,12 +59,11 @@ def test_trial_seeds_are_reproducible_and_distinct():
 
 
 _INTERRUPTED_CELLS = """
-import contextlib, sys, time
+import contextlib, sys, threading, time
 import zenoh
 from selfvla import cli
 from selfvla.evaluate import run_on_cells
 from services.common.session import in_process_config
-import threading
 signal_handler = cli._exit_on_sigterm
 printing = threading.Lock()
 

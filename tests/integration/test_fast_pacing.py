@@ -4,9 +4,15 @@ depend on how long inference takes (the machine's load): the same placement give
 import time
 
 import numpy as np
+import zenoh
 
+from schemas import codec
+from schemas.messages import Mode, ModeAnnouncement, Observation, RobotState, ServiceStatus, ServoChunk, StatusQuery
 from selfvla.bench_policy import approach_probe
+from selfvla.bus_client import query
 from vla.backends.torch_policy import TorchBackend
+
+from .bridge_driver import bridge_driver
 
 
 def test_a_slow_policy_drives_the_same_episode_as_a_fast_one(monkeypatch):
@@ -93,22 +99,6 @@ def test_a_chunk_answering_an_observation_the_bridge_did_not_ask_is_not_applied(
     applies the answers to those. A chunk answering another one (an observation published while the
     last chunk ran) arrives when the machine's load lets it: applied then, where the arm went would
     depend on that race."""
-    import zenoh
-
-    from schemas import codec
-    from schemas.messages import (
-        Mode,
-        ModeAnnouncement,
-        Observation,
-        RobotState,
-        ServiceStatus,
-        ServoChunk,
-        StatusQuery,
-    )
-    from selfvla.bus_client import query
-
-    from .bridge_driver import bridge_driver
-
     with bridge_driver() as d:
         d.reset("ram", "test", 3)
         obs_sub = d.session.declare_subscriber(d.keys.robot_obs, zenoh.handlers.FifoChannel(256))
