@@ -369,7 +369,7 @@ class RolloutFilm:
         fps = (len(times) - 1) / span if span > 0 else 10.0
         first = np.hstack([decode_jpeg(j) for j in frames[0]])
         height, width = first.shape[:2]
-        writer = VideoWriter(path, fps, width + width % 2, height + height % 2, keyframe_every=30)
+        writer = VideoWriter(path, fps, width + width % 2, height + height % 2, keyframe_every=30, preview=True)
         try:
             for jpegs in frames:
                 image = np.hstack([decode_jpeg(j) for j in jpegs])

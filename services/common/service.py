@@ -38,9 +38,10 @@ QueryHandler = Callable[[Message], Message]
 
 
 class RuntimeConfig(Frozen):
-    # Longest the loop sleeps when no message is waiting (s): the resolution of ``tick``'s timers (a
-    # message wakes it at once).
-    idle_wait_s: float = 0.005
+    # Longest the loop sleeps when no message is waiting (s): the resolution of ``tick``'s wall-clock
+    # timers (a message wakes it at once). The services' timers are 0.5 s and longer; at 5 ms an idle
+    # policy service took 3.4% of a core turning its loop, at 50 ms 0.8%.
+    idle_wait_s: float = 0.05
     # Capacity of each subscription's inbox; the oldest sample is dropped beyond it.
     channel_capacity: int = 64
 

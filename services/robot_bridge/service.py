@@ -68,8 +68,9 @@ class BridgeConfig(Frozen):
     # In fast pacing, the awaited observation goes out again after this long without an answer, then at
     # twice the interval (s): a policy that subscribed after it was first sent still gets it.
     fast_resend_s: float = Field(0.05, gt=0.0)
-    # In fast pacing, render only every n-th observation of the stream, and each one a policy is asked
-    # (an evaluation that films at 10 Hz needs no 30 Hz stream; a recording does: 1).
+    # In fast pacing, render each observation a policy is asked and, between those, one of the stream
+    # only once none went out for this many periods (an evaluation that films at 5 Hz needs no 30 Hz
+    # stream, nor a frame beside each asked one; a recording does: 1).
     fast_obs_every: int = Field(1, ge=1)
     # A command stamped with an epoch newer than the last announcement seen waits this long for it (s).
     future_epoch_hold_s: float = 0.2
@@ -139,6 +140,7 @@ class BridgeService(Service):
         self.unasked_chunks_skipped = 0  # fast pacing: a policy's chunks that answered no asked observation
         self.motion_refusals = 0  # the sequence of the refusals announced on robot/events/rejected
         self._obs_slot = 0  # observation periods someone listened in (fast_obs_every counts them)
+        self._sent_slot = -(1 << 30)  # the period of the last observation rendered and sent
         self._wall0 = time.monotonic()
         self._sim0 = robot.time
         self._next_truth_t = 0.0
@@ -439,8 +441,10 @@ class BridgeService(Service):
         if not ask_policy and not self._obs_pub.matching_status.matching:
             return  # nobody listens: skip the rendering (an asked policy may not have subscribed yet)
         self._obs_slot += 1
-        if self.config.pacing == "fast" and not ask_policy and self._obs_slot % self.config.fast_obs_every:
+        if self.config.pacing == "fast" and not ask_policy \
+                and self._obs_slot - self._sent_slot < self.config.fast_obs_every:
             return
+        self._sent_slot = self._obs_slot
         self._obs_seq += 1
         cams = self.config.cameras
         if self.sim is None:

@@ -59,9 +59,9 @@ class SkillsService(Service):
         self.serve(self.keys.skills_select, SkillSelectRequest, self._on_select)
         self.subscribe(self.keys.motion_progress, MotionProgress, handler=self._on_progress)
         self.subscribe(self.keys.event_drop, DropEvent, handler=self._on_drop)
-        self.subscribe(self.keys.robot_state, RobotState, handler=self._on_state, capacity=4)
         self.subscribe(self.keys.supervisor_mode, ModeAnnouncement, handler=self._on_mode)
         self._mode_key = frozenset({self.keys.supervisor_mode})
+        self._state_key = frozenset({self.keys.robot_state})
 
     def _on_select(self, request: SkillSelectRequest) -> SkillSelection:
         choice = self.selector.select(request.instruction)
@@ -72,6 +72,8 @@ class SkillsService(Service):
 
     def _on_invoke(self, request: SkillInvoke) -> SkillInvokeReply:
         self._await_mode(request.epoch)
+        if request.run == "full":
+            self._await_state()
         refusal = self._refusal(request)
         if refusal:
             self.reject(self.keys.skills_invoke, "refused", refusal)
@@ -91,6 +93,14 @@ class SkillsService(Service):
         deadline = time.monotonic() + self.config.mode_wait_s
         while (self.mode is None or self.mode.epoch < epoch) and time.monotonic() < deadline:
             if not self.drain(self._mode_key):
+                time.sleep(0.001)
+
+    def _await_state(self) -> None:
+        """The states are followed only while the skills hold the arm: the first one since may still be
+        on its way when the invocation comes."""
+        deadline = time.monotonic() + self.config.mode_wait_s
+        while self.state is None and self.subscribed(self.keys.robot_state) and time.monotonic() < deadline:
+            if not self.drain(self._state_key):
                 time.sleep(0.001)
 
     def _refusal(self, request: SkillInvoke) -> str:
@@ -123,6 +133,16 @@ class SkillsService(Service):
         self.mode = mode
         if self.execution is not None and self.execution.active and mode.controller != self.name:
             self._perform(self.execution.cancel(f"mode changed to {mode.mode.value}"))
+        self._follow_state(mode.controller == self.name)
+
+    def _follow_state(self, wanted: bool) -> None:
+        """Subscribe to the robot state only while the skills hold the arm: at 100 Hz of robot time it
+        cost an idle skills service 6% of a core in fast pacing (a state arriving costs ~150 us)."""
+        if wanted and not self.subscribed(self.keys.robot_state):
+            self.state = None  # the pose a full run starts from is one taken while in control
+            self.subscribe(self.keys.robot_state, RobotState, handler=self._on_state, capacity=4)
+        elif not wanted and self.subscribed(self.keys.robot_state):
+            self.unsubscribe(self.keys.robot_state)
 
     # --- actions -----------------------------------------------------------------------------------
 

@@ -1,3 +1,7 @@
+import contextlib
+import threading
+import time
+
 import msgpack
 import numpy as np
 
@@ -96,28 +100,72 @@ def test_the_supervisor_judges_the_region_on_the_robot_state_stream(session, cel
         supervisor.close()
 
 
+@contextlib.contextmanager
+def _state_stream(session, cell, tcp_pose=None):
+    """Robot states at 100 Hz on the bus, as a bridge publishes them, for the block's duration."""
+    stop = threading.Event()
+    state = robot_state() if tcp_pose is None else robot_state().model_copy(update={"tcp_pose": tcp_pose})
+
+    def publish() -> None:
+        seq = 0
+        while not stop.wait(0.01):
+            seq += 1
+            session.put(cell.keys.robot_state, codec.encode(state.model_copy(update={"seq": seq})))
+
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
+
+
+def _announce(session, cell, epoch: int, controller: str = "skills", mode: Mode = Mode.SKILL) -> None:
+    from schemas.messages import ModeAnnouncement
+
+    session.put(cell.keys.supervisor_mode, codec.encode(ModeAnnouncement(
+        mode=mode, epoch=epoch, controller=controller, episode_id="ep0001", t=0.0)))
+
+
+def _invoke(session, cell, epoch: int):
+    from schemas.messages import SkillInvoke, SkillInvokeReply
+
+    request = SkillInvoke(skill="ram_removal", episode_id="ep0001", epoch=epoch)
+    return query(session, cell.keys.skills_invoke, request, SkillInvokeReply, 5.0)
+
+
 def test_an_invocation_that_overtook_its_announcement_waits_for_it(session, cell, run_services):
     from concurrent.futures import ThreadPoolExecutor
 
-    from schemas.messages import ModeAnnouncement, SkillInvoke, SkillInvokeReply
-
     (skills,) = run_services(SkillsService)
-    session.put(cell.keys.robot_state, codec.encode(robot_state()))
-    assert wait_until(lambda: skills.state is not None)
-
-    def invoke(epoch: int) -> SkillInvokeReply:
-        request = SkillInvoke(skill="ram_removal", episode_id="ep0001", epoch=epoch)
-        return query(session, cell.keys.skills_invoke, request, SkillInvokeReply, 5.0)
-
-    def announce(epoch: int) -> None:
-        session.put(cell.keys.supervisor_mode, codec.encode(ModeAnnouncement(
-            mode=Mode.SKILL, epoch=epoch, controller="skills", episode_id="ep0001", t=0.0)))
-
-    with ThreadPoolExecutor(1) as pool:
-        early = pool.submit(invoke, 3)  # its announcement is not there yet
-        assert wait_until(lambda: skills.counters.received >= 2, timeout=5.0)  # the state and the query
-        announce(3)
+    with _state_stream(session, cell), ThreadPoolExecutor(1) as pool:
+        early = pool.submit(_invoke, session, cell, 3)  # its announcement is not there yet
+        assert wait_until(lambda: skills.counters.received >= 1, timeout=5.0)  # the query
+        _announce(session, cell, 3)
         assert early.result().accepted
-        late = pool.submit(invoke, 7)  # and none comes: refused once the wait is over
+        late = pool.submit(_invoke, session, cell, 7)  # and none comes: refused once the wait is over
         reply = late.result()
     assert not reply.accepted and "no authority" in reply.reason
+
+
+def test_the_skills_follow_the_robot_state_only_while_they_hold_the_arm(session, cell, run_services):
+    """Not subscribed while another controller holds the arm (a state costs every subscriber); a full run
+    starts from a pose received while in control, not from one seen before."""
+    from services.skills.generation import full_path
+
+    (skills,) = run_services(SkillsService)
+    with _state_stream(session, cell):
+        _announce(session, cell, 1, controller="planner", mode=Mode.PLANNER)
+        assert wait_until(lambda: skills.mode is not None and skills.mode.epoch == 1)
+        time.sleep(0.2)
+        assert skills.state is None and not skills.subscribed(cell.keys.robot_state)
+    moved = [0.45, 0.05, 0.25, np.pi, 0.0, 0.0]
+    with _state_stream(session, cell, tcp_pose=moved):
+        _announce(session, cell, 2)
+        assert wait_until(lambda: skills.state is not None)
+        assert skills.state.tcp_pose == moved
+        assert _invoke(session, cell, 2).accepted
+        assert skills.execution.segments == full_path(skills.library["ram_removal"], np.asarray(moved))
+        _announce(session, cell, 3, controller="planner", mode=Mode.PLANNER)
+        assert wait_until(lambda: not skills.subscribed(cell.keys.robot_state))

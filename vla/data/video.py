@@ -25,10 +25,11 @@ def pick_codec() -> str:
 
 class VideoWriter:
     """Frames (H, W, 3) uint8 RGB to one MP4 stream. ``keyframe_every``: a keyframe each so many frames
-    (2 for the datasets, which a trainer reads at random frames)."""
+    (2 for the datasets, which a trainer reads at random frames). ``preview``: for eyes, not training
+    (x264's ultrafast at CRF 23: a 240 s rollout film took 1.5 s of CPU against 3.7-4.5 s, at 1.8x the size)."""
 
     def __init__(self, path: Path, fps: float, width: int, height: int, codec: str | None = None,
-                 keyframe_every: int = 2):
+                 keyframe_every: int = 2, preview: bool = False):
         import av
 
         codec = codec or pick_codec()
@@ -37,7 +38,8 @@ class VideoWriter:
         self._s = self._c.add_stream(codec, rate=Fraction(fps).limit_denominator(1000))
         self._s.width, self._s.height, self._s.pix_fmt = width, height, "yuv420p"
         if codec == "libx264":
-            self._s.options = {"crf": "18", "preset": "veryfast", "g": str(keyframe_every)}
+            crf, preset = ("23", "ultrafast") if preview else ("18", "veryfast")
+            self._s.options = {"crf": crf, "preset": preset, "g": str(keyframe_every)}
         else:
             self._s.bit_rate, self._s.options = 4_000_000, {"g": str(keyframe_every)}
 
