@@ -21,10 +21,10 @@ LEARNED = {hz: {"planner": f"planner_{hz}hz", "corrector": f"corrector_{hz}hz", 
            for hz in (10, 30)}
 
 
-# In fast pacing the demo's and the evaluation's cells render every sixth observation (5 Hz, the rollout
-# videos' rate) and each one a policy is asked: the policies see what they would at 30 Hz. At every
-# third (10 Hz films) an end-to-end episode that runs to its 240 s limit took 60 s of wall time, at
-# every sixth 50 s (the same episode, the same outcome).
+# In fast pacing the demo's and the evaluation's cells render each observation a policy is asked and,
+# between those, one once none went out for six periods (5 Hz, the rollout videos' rate): the policies
+# see what they would at 30 Hz. Filming at 10 Hz, an end-to-end episode that runs to its 240 s limit
+# took 60 s of wall time, at 5 Hz 50 s (the same episode, the same outcome).
 FILM_EVERY = 6
 
 
@@ -49,7 +49,7 @@ def policy_overrides(backend: str, hz: int, stop_offset_mm: float = 0.0, planner
 def cell_overrides(args) -> dict:
     policies = policy_overrides(args.planner, args.hz, args.stop_offset_mm, getattr(args, "planner_checkpoint", None))
     return {"services": {
-        # a sixth of the 30 Hz stream (the evaluation films at 5 Hz), and every observation a policy is asked
+        # every observation a policy is asked, and at most a sixth of the 30 Hz stream beside (5 Hz films)
         "robot_bridge": {"pacing": args.pacing, "fast_obs_every": FILM_EVERY},
         **policies,
         "supervisor": {"planner_backend": args.planner, "corrector_backend": args.planner, "sim_split": args.split},

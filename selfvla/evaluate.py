@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 from pydantic import BaseModel
 from tqdm import tqdm
 
@@ -315,7 +316,7 @@ class RolloutFilm:
     """The observations a cell publishes, kept for one episode at a time: the JPEGs (both cameras) of
     one observation per ``period_s`` of robot time, written as one side-by-side MP4 on request.
     Subscribing makes the bridge render observations for the whole episode, skill included (in fast
-    pacing a sixth of them: ``selfvla.demo.FILM_EVERY``)."""
+    pacing one in six periods at least, the asked ones counted: ``selfvla.demo.FILM_EVERY``)."""
 
     def __init__(self, session, cell, period_s: float = 0.1, max_frames: int = 6000):
         self.period_s, self.max_frames = period_s, max_frames
@@ -323,7 +324,21 @@ class RolloutFilm:
         self._frames: list[list[bytes]] = []
         self._times: list[float] = []
         self._recording = False
-        self._sub = session.declare_subscriber(cell.keys.robot_obs, self._on_obs)
+        # A channel drained by a thread of ours, not a callback: a callback runs in a thread of Zenoh's
+        # that can outlive the subscription, and a process that ends with a thread inside Zenoh aborts
+        # ("FATAL: exception not rethrown", seen at the end of evaluations). This one ends with the channel.
+        self._sub = session.declare_subscriber(cell.keys.robot_obs, zenoh.handlers.RingChannel(64))
+        self._drain = threading.Thread(target=self._drain_channel, args=(self._sub.handler,),
+                                       name="rollout-film", daemon=True)
+        self._drain.start()
+
+    def _drain_channel(self, channel) -> None:
+        while True:
+            try:
+                sample = channel.recv()
+            except zenoh.ZError:  # the subscription was undeclared: the channel is closed and empty
+                return
+            self._on_obs(sample)
 
     def _on_obs(self, sample) -> None:
         from schemas import codec
@@ -382,6 +397,7 @@ class RolloutFilm:
 
     def close(self) -> None:
         self._sub.undeclare()
+        self._drain.join(timeout=10.0)
 
 
 # --- one evaluation (a column of the table) ---------------------------------------------------------

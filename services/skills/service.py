@@ -51,7 +51,8 @@ class SkillsService(Service):
         self.library = load_library(cell.resolve(self.config.library))
         self.selector = SkillSelector.from_library(self.library)
         self.mode: ModeAnnouncement | None = None
-        self.state: RobotState | None = None
+        self.state: RobotState | None = None  # the last seen (followed only while the skills hold the arm)
+        self._state_in_control = False  # a state arrived since the skills last took the arm
         self.execution: SkillExecution | None = None
         self._run: SkillInvoke | None = None
         self._status_seq = 0
@@ -72,8 +73,7 @@ class SkillsService(Service):
 
     def _on_invoke(self, request: SkillInvoke) -> SkillInvokeReply:
         self._await_mode(request.epoch)
-        if request.run == "full":
-            self._await_state()
+        self._await_state()
         refusal = self._refusal(request)
         if refusal:
             self.reject(self.keys.skills_invoke, "refused", refusal)
@@ -99,7 +99,8 @@ class SkillsService(Service):
         """The states are followed only while the skills hold the arm: the first one since may still be
         on its way when the invocation comes."""
         deadline = time.monotonic() + self.config.mode_wait_s
-        while self.state is None and self.subscribed(self.keys.robot_state) and time.monotonic() < deadline:
+        while not self._state_in_control and self.subscribed(self.keys.robot_state) \
+                and time.monotonic() < deadline:
             if not self.drain(self._state_key):
                 time.sleep(0.001)
 
@@ -108,8 +109,8 @@ class SkillsService(Service):
             return f"unknown skill {request.skill!r}; library has {sorted(self.library)}"
         if self.mode is None or self.mode.epoch != request.epoch or self.mode.controller != self.name:
             return f"no authority: skills do not control the arm at epoch {request.epoch}"
-        if request.run == "full" and self.state is None:
-            return "no robot state yet: cannot resolve the relative waypoints"
+        if request.run == "full" and not self._state_in_control:
+            return "no robot state since the skills took the arm: cannot resolve the relative waypoints"
         return ""
 
     # --- bridge events -----------------------------------------------------------------------------
@@ -123,7 +124,7 @@ class SkillsService(Service):
             self._perform(self.execution.on_drop(event))
 
     def _on_state(self, _key: str, state: RobotState) -> None:
-        self.state = state
+        self.state, self._state_in_control = state, True
         if self.execution is not None and self.execution.active:
             self._perform(self.execution.on_state(state))
 
@@ -139,7 +140,7 @@ class SkillsService(Service):
         """Subscribe to the robot state only while the skills hold the arm: at 100 Hz of robot time it
         cost an idle skills service 6% of a core in fast pacing (a state arriving costs ~150 us)."""
         if wanted and not self.subscribed(self.keys.robot_state):
-            self.state = None  # the pose a full run starts from is one taken while in control
+            self._state_in_control = False  # the pose a full run starts from is one taken while in control
             self.subscribe(self.keys.robot_state, RobotState, handler=self._on_state, capacity=4)
         elif not wanted and self.subscribed(self.keys.robot_state):
             self.unsubscribe(self.keys.robot_state)

@@ -132,9 +132,10 @@ def run_task(driver: BridgeDriver, task: str, split: str, seed: int, dx=0.0, dy=
 
 
 @contextmanager
-def bridge_driver():
+def bridge_driver(**bridge):
+    """A fast-paced bridge alone on an in-process bus (``bridge``: its config overrides)."""
     session = zenoh.open(in_process_config())
-    cell = fast_cell()
+    cell = fast_cell(robot_bridge=bridge)
     try:
         with start_all(session, cell, (BridgeService,)):
             yield BridgeDriver(session, cell)

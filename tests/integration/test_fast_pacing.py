@@ -1,6 +1,7 @@
 """Fast pacing waits for the policy wherever the policy runtime asks its backend, so an episode does not
 depend on how long inference takes (the machine's load): the same placement gives the same episode."""
 
+import itertools
 import time
 
 import numpy as np
@@ -47,8 +48,8 @@ def test_a_policy_slow_to_take_control_drives_the_same_episode(monkeypatch):
 
 
 def test_rendering_a_third_of_the_stream_drives_the_same_episode():
-    """The evaluation's cells render every third observation and each one the policy is asked
-    (``fast_obs_every``): the policy sees what it would at 30 Hz."""
+    """A cell that renders each observation the policy is asked and, between those, one in three
+    periods at most (``fast_obs_every``) drives the same episode: the policy sees what it would at 30 Hz."""
     full = approach_probe("planner_10hz", "ram", trials=1, seed=11, progress=False)["episodes"][0]
     third = approach_probe("planner_10hz", "ram", trials=1, seed=11, progress=False,
                            bridge={"fast_obs_every": 3})["episodes"][0]
@@ -135,3 +136,50 @@ def test_a_chunk_answering_an_observation_the_bridge_did_not_ask_is_not_applied(
         moved = np.array(state.tcp_pose[:3]) - start
         assert abs(moved[0] - 0.02) < 0.003 and abs(moved[1]) < 0.003, moved
         assert status.extra["unasked_chunks_skipped"] == 1, status.extra
+
+
+def test_the_observations_a_policy_is_asked_count_toward_the_streams_rate():
+    """Fast pacing with ``fast_obs_every`` 6 (an evaluation's cell): each observation the policy is
+    asked goes out, and one it is not only six periods after the last that went out, so a film beside a
+    policy costs no frame more than it needs. The policy is asked every 15 periods here (5 steps of
+    0.1 s), out of step with the six."""
+    period = 1.0 / 30.0
+    with bridge_driver(fast_obs_every=6) as d:
+        d.reset("ram", "test", 3)
+        obs_sub = d.session.declare_subscriber(d.keys.robot_obs, zenoh.handlers.FifoChannel(256))
+        d.epoch += 1
+        d.session.put(d.keys.supervisor_mode, codec.encode(ModeAnnouncement(
+            mode=Mode.PLANNER, epoch=d.epoch, controller="planner", t=0.0)))
+        sent: dict[int, float] = {}  # seq -> robot time, in the order they went out
+        asked: set[int] = set()  # sent again while the clock stood: the bridge awaits its answer
+        answered: set[int] = set()
+        deadline = time.monotonic() + 60.0
+        while len(answered) < 8 and time.monotonic() < deadline:
+            sample = obs_sub.try_recv()
+            if sample is None:
+                time.sleep(0.001)
+                continue
+            obs = codec.decode(sample.payload.to_bytes(), Observation)
+            if obs.seq in sent:
+                asked.add(obs.seq)
+            sent.setdefault(obs.seq, obs.t)
+            if obs.seq in asked and obs.seq not in answered:
+                answered.add(obs.seq)
+                dx = 0.001 if len(answered) % 2 else -0.001  # back and forth: moving until the chunk ends
+                d.session.put(d.keys.cmd_servo, codec.encode(ServoChunk(
+                    source="planner", epoch=d.epoch, obs_seq=obs.seq, dt=0.1, policy="test",
+                    steps=[[dx, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]] * 5)))
+        assert len(answered) == 8, (sent, asked)
+    first = min(asked)  # before it, the planner's control had not reached the bridge
+    seqs = [s for s in sorted(sent) if first <= s <= max(answered)]
+    periods = {s: round((sent[s] - sent[first]) / period) for s in seqs}
+    asks = [periods[s] for s in seqs if s in asked]
+    # the chunk's end falls on the 15th period or, the clock being in 4 ms control periods, the 16th
+    assert all(b - a in (15, 16) for a, b in itertools.pairwise(asks)), asks
+    for before, s in itertools.pairwise(seqs):
+        gap = periods[s] - periods[before]
+        if s in asked:
+            assert 0 < gap <= 6, (periods, asked)
+        else:
+            assert gap == 6, (periods, asked)  # not one period sooner, beside an asked one
+    assert len(seqs) == 1 + 3 * (len(asks) - 1), (periods, asked)  # two unasked between asks 15 apart

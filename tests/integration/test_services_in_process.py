@@ -163,9 +163,8 @@ def test_the_skills_follow_the_robot_state_only_while_they_hold_the_arm(session,
     moved = [0.45, 0.05, 0.25, np.pi, 0.0, 0.0]
     with _state_stream(session, cell, tcp_pose=moved):
         _announce(session, cell, 2)
-        assert wait_until(lambda: skills.state is not None)
-        assert skills.state.tcp_pose == moved
         assert _invoke(session, cell, 2).accepted
+        assert skills.state.tcp_pose == moved
         assert skills.execution.segments == full_path(skills.library["ram_removal"], np.asarray(moved))
         _announce(session, cell, 3, controller="planner", mode=Mode.PLANNER)
         assert wait_until(lambda: not skills.subscribed(cell.keys.robot_state))

@@ -17,10 +17,10 @@ VISUAL_GROUP = 2
 COLLISION_GROUP = 3
 
 # Mesa's CPU rasteriser (llvmpipe, what EGL gives without a GPU) splits each frame over a thread per core;
-# a 256x256 frame is too small for that to pay: one thread takes a fifth to a third less CPU per
-# observation (0.8-1.1 ms against 1.0-1.6 ms for both cameras, here) at the same latency, CPU that a
-# second cell or the policies beside it need (a single cell's episode is no faster for it). Read when
-# the first GL context is made; a GPU driver ignores it.
+# a 256x256 frame is too small for that to pay: on the CPU task's scene one thread took 8.0-9.4 ms of CPU
+# per observation of both cameras, two 9.1-9.2 ms, at the same latency, and it leaves no rasteriser
+# thread competing with a second cell or the policies. Read when the first GL context is made; a GPU
+# driver ignores it.
 os.environ.setdefault("LP_NUM_THREADS", "1")
 
 
