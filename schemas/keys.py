@@ -139,7 +139,8 @@ _ALL = SERVICES
 KEY_TABLE: tuple[KeySpec, ...] = (
     # robot bridge
     KeySpec("robot_state", "put", "RobotState", ("robot_bridge",), ("skills", "supervisor"),
-            "joints, TCP pose, gripper width and command, object flag, motion state, epoch; 100 Hz"),
+            "joints, TCP pose, gripper width and command, object flag, motion state, epoch; 100 Hz; the "
+            "skill engine follows it only while it holds the arm"),
     KeySpec("robot_obs", "put", "Observation", ("robot_bridge",), ("planner", "corrector", TOOLS),
             "state + JPEG images of both cameras, 30 Hz; rendered only while someone subscribes "
             "(a policy while it holds control, the recorder)"),

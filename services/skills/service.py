@@ -173,5 +173,5 @@ class SkillsService(Service):
                     segment=action.segment))
 
     def status_extra(self) -> dict[str, Any]:
-        return {"skills": sorted(self.library),
+        return {"skills": sorted(self.library), "follows_state": self.subscribed(self.keys.robot_state),
                 "running": None if self.execution is None or not self.execution.active else self._run.skill}

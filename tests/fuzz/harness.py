@@ -239,9 +239,11 @@ def fuzz_target(session, cell, target: P.Target, count: int, seed: int, ctx: P.C
 
 
 def _listens(target: P.Target, status: ServiceStatus) -> bool:
-    """Whether a conditional receiver (a policy) subscribes to the target's key now."""
+    """Whether a conditional receiver (a policy, the skill engine) subscribes to the target's key now."""
     if target.row.name == "robot_obs":
         return bool(status.extra.get("in_control"))
+    if target.row.name == "robot_state":
+        return bool(status.extra.get("follows_state"))
     return status.extra.get("backend") == "scripted"  # sim_truth: the scripted operator needs it
 
 

@@ -112,6 +112,7 @@ VALID_POLICY: dict[str, str] = {
 CONDITIONAL: dict[str, frozenset[str]] = {
     "robot_obs": frozenset({"planner", "corrector"}),
     "sim_truth": frozenset({"planner", "corrector"}),
+    "robot_state": frozenset({"skills"}),  # while the skills hold the arm
 }
 
 # Capacity of the smallest subscription channel of a key among its receivers (services/*: subscribe(...,
