@@ -90,18 +90,19 @@ class SkillsService(Service):
         return SkillInvokeReply(accepted=True, reason=f"{skill.name} {request.run}: {skill.waypoint_count} waypoints")
 
     def _await_mode(self, epoch: int) -> None:
-        deadline = time.monotonic() + self.config.mode_wait_s
-        while (self.mode is None or self.mode.epoch < epoch) and time.monotonic() < deadline:
-            if not self.drain(self._mode_key):
-                time.sleep(0.001)
+        self._drain_until(self._mode_key, lambda: self.mode is not None and self.mode.epoch >= epoch)
 
     def _await_state(self) -> None:
         """The states are followed only while the skills hold the arm: the first one since may still be
         on its way when the invocation comes."""
+        if self.subscribed(self.keys.robot_state):
+            self._drain_until(self._state_key, lambda: self._state_in_control)
+
+    def _drain_until(self, keys: frozenset[str], done) -> None:
+        """Handle what arrives on ``keys`` until ``done()``, for ``mode_wait_s`` at most."""
         deadline = time.monotonic() + self.config.mode_wait_s
-        while not self._state_in_control and self.subscribed(self.keys.robot_state) \
-                and time.monotonic() < deadline:
-            if not self.drain(self._state_key):
+        while not done() and time.monotonic() < deadline:
+            if not self.drain(keys):
                 time.sleep(0.001)
 
     def _refusal(self, request: SkillInvoke) -> str:
