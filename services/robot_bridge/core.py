@@ -104,6 +104,14 @@ class StepOutput:
     unreachable: bool = False  # the setpoint left the joint limits: the arm was stopped
 
 
+@dataclass(frozen=True)
+class ArmStop:
+    """The last stop of a moving arm: when (robot time), how, and why."""
+    t: float
+    quick: bool  # False: a controlled stop (decelerating along the motion)
+    cause: str
+
+
 @dataclass
 class _GripperSettle:
     commanded_at: float
@@ -151,6 +159,7 @@ class BridgeCore:
         self.released_while_armed = 0  # opening gripper commands that disarmed the drop monitor
         self.gripper_timeouts = 0  # gripper commands that never settled (gripper_settle_timeout_s)
         self.superseded_commands = 0  # late stops and disarms of a replaced controller (moot, not refused)
+        self.last_stop: ArmStop | None = None
 
     # --- commands ------------------------------------------------------------------------------
 
@@ -160,14 +169,14 @@ class BridgeCore:
             return
 
         if self.authority.estop_latched and not was_estop:
-            self._halt(controlled=False)
+            self._halt(controlled=False, cause="estop")
         elif self.authority.controller != previous:
             # the motion and the monitor's arming are the previous controller's, who may no longer
             # command them, not even to stop or disarm (nobody holds authority any more, or the next
             # controller has yet to send its first command)
             self.monitor.disarm()
             if self.moving:
-                self._halt(controlled=True)
+                self._halt(controlled=True, cause=f"authority withdrawn from {previous}")
 
     def service_lost(self, service: str) -> bool:
         """A service's liveliness disappeared. If it held control (or was the supervisor), the arm stops
@@ -176,7 +185,7 @@ class BridgeCore:
         arm any more, and the controlled stop's gentle profile would let it run on for a quarter second."""
         if not self.authority.service_lost(service):
             return False
-        self._halt(controlled=False)
+        self._halt(controlled=False, cause=f"{service} lost its liveliness")
         self.watchdog.set_required(False, self.robot.time)
         return True
 
@@ -257,7 +266,7 @@ class BridgeCore:
             return
         if cmd.source != "supervisor" and (reason := self.authority.check(cmd.source, cmd.epoch)) is not None:
             raise CommandRefused("no_authority", f"{cmd.source}@{cmd.epoch}: {reason}")
-        self._halt(controlled=cmd.controlled)
+        self._halt(controlled=cmd.controlled, cause=f"stop from {cmd.source}: {cmd.reason}")
         self.watchdog.set_required(False, self.robot.time)
 
     def drop_monitor(self, cmd: DropMonitorCommand) -> None:
@@ -302,12 +311,14 @@ class BridgeCore:
             self._command_gripper(setpoint.gripper)
         if setpoint.active:
             if not self.robot.set_tcp_target(setpoint.pose, setpoint.velocity):
+                self._record_stop(quick=True, cause="setpoint unreachable")
                 self.executor.stop(controlled=False)
                 out.unreachable = True
                 self._report(out, "rejected", "IK failed: target unreachable within joint limits")
         self._track_gripper_settle(now, out)
         self._track_progress(out)
         if self.watchdog.check(now):
+            self._record_stop(quick=False, cause="servo watchdog")
             self.executor.stop(controlled=True)
             self.watchdog.set_required(False, now)
             out.watchdog_stop = True
@@ -356,7 +367,7 @@ class BridgeCore:
             self._settle = None
             self.gripper_timeouts += 1
             if self.motion_state is MotionState.WAITING_GRIPPER:
-                self._halt(controlled=True)
+                self._halt(controlled=True, cause="the gripper did not settle")
                 self._report(out, "stopped", f"gripper still moving {self.config.gripper_settle_timeout_s:g} s after "
                              f"its command (width {min(widths) * 1000:.1f}-{max(widths) * 1000:.1f} mm)")
 
@@ -421,9 +432,14 @@ class BridgeCore:
 
     # --- a robot whose controller runs the paths ------------------------------------------------
 
-    def _halt(self, controlled: bool) -> None:
+    def _record_stop(self, quick: bool, cause: str) -> None:
+        if self.moving:
+            self.last_stop = ArmStop(self.robot.time, quick, cause[:200])
+
+    def _halt(self, controlled: bool, cause: str) -> None:
         """Stop every motion. A controlled stop of a servo stream decelerates through the executor's own
         setpoints; a controller path, or any uncontrolled stop, is stopped by the controller too."""
+        self._record_stop(not controlled, cause)
         streaming = self.executor.state is not MotionState.IDLE
         self.executor.stop(controlled=controlled)
         if self._controller_path is not None:
@@ -487,6 +503,7 @@ class BridgeCore:
             self.fault = fault  # set first: the halt below must not be refused
             self._report(out, "stopped", f"robot fault: {fault}")
             self.watchdog.set_required(False, robot.time)
+            self._record_stop(quick=True, cause=f"robot fault: {fault}")
             self.executor.stop(controlled=False)
             if self._controller_path is not None:
                 self._controller_path.stop()

@@ -552,6 +552,7 @@ class BridgeService(Service):
                 "drop_monitor_armed": c.monitor.armed, "drop_monitor_period_ms": percentiles(self.monitor_period_ms),
                 "released_while_armed": c.released_while_armed, "gripper_timeouts": c.gripper_timeouts,
                 "superseded_commands": c.superseded_commands,
+                "last_stop": dataclasses.asdict(c.last_stop) if c.last_stop else None,
                 "obs_seq": self._obs_seq, "obs_skipped": self.obs_skipped, "fault": c.fault,
                 "carry_failures": self.carry_failures,
                 **({"ur": self.ur.status(),

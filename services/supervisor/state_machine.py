@@ -274,7 +274,10 @@ class SupervisorStateMachine:
         self.alive.discard(service)
         if self.mode not in ACTIVE or self.episode is None or service not in self._needed(self.episode.mode):
             return Transition(True, "")
-        return Transition(True, "failed", tuple(self._fail(t, f"service missing: {service}")))
+        # The controller gone, nobody commands the arm any more: the quick stop the bridge makes when it
+        # sees the same loss itself (whichever of the two reaches the arm first, the stop is the same).
+        quick = service == self.controller
+        return Transition(True, "failed", tuple(self._fail(t, f"service missing: {service}", controlled=not quick)))
 
     # --- restarts ----------------------------------------------------------------------------------
 
@@ -322,8 +325,8 @@ class SupervisorStateMachine:
         actions = self._enter(Mode.SKILL, t, run)
         return actions + [InvokeSkill(self.episode.skill, run, self.episode.episode_id, self.epoch)]
 
-    def _fail(self, t: float, reason: str) -> list[Action]:
-        return [StopArm(True, reason)] + self._finish(t, Mode.FAILED, reason)
+    def _fail(self, t: float, reason: str, controlled: bool = True) -> list[Action]:
+        return [StopArm(controlled, reason)] + self._finish(t, Mode.FAILED, reason)
 
     def _finish(self, t: float, mode: Mode, reason: str) -> list[Action]:
         assert self.episode is not None  # only an episode finishes

@@ -69,12 +69,18 @@ def test_the_planner_dying_while_it_drives_stops_the_arm_before_the_watchdog(ses
         core = bridge.core
         assert wait_until(lambda: core.executor.state is MotionState.SERVO and core.watchdog.deadline is not None
                           and core.watchdog.deadline - core.robot.time > 0.8, timeout=60, period=0.001)
-        watchdog_deadline, expiries = core.watchdog.deadline, core.watchdog.expiries
+        watchdog_deadline, expiries, stop_before = core.watchdog.deadline, core.watchdog.expiries, core.last_stop
         running[0].kill()
-        assert wait_until(lambda: bridge.controller_lost_t is not None, timeout=10)
-        assert bridge.controller_losses == 1  # (the authority is back to "failed" by now: the supervisor saw it too)
-        assert bridge.controller_lost_t < watchdog_deadline  # acted on the liveliness, not on the watchdog
-        assert wait_until(lambda: core.executor.state is MotionState.IDLE, timeout=10)
+        assert wait_until(lambda: core.last_stop is not stop_before and not core.moving, timeout=10)
+        # Acted on the liveliness, not on the watchdog: the bridge's own view of it, or the supervisor's
+        # quick stop on the same loss, whichever reached the arm first (both see the one DELETE).
+        stop = core.last_stop
+        assert stop.t < watchdog_deadline and stop.quick, stop
+        if bridge.controller_losses:
+            assert stop.cause == "planner lost its liveliness" and bridge.controller_lost_t == stop.t
+        else:
+            assert stop.cause == "stop from supervisor: service missing: planner", stop
+        assert bridge.controller_losses <= 1  # (once the supervisor failed the episode, nobody held control)
         assert core.watchdog.expiries == expiries  # the watchdog never had to stop it
         report = wait_for_report(session, cell, reply.episode_id, 30.0)
         assert report.ended_because == "service missing: planner"

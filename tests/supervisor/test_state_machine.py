@@ -226,7 +226,16 @@ def test_a_needed_service_dying_fails_the_episode():
     assert sm.service_missing(1.0, "corrector").actions == ()  # not needed by e2e
     tr = sm.service_missing(2.0, "robot_bridge")
     assert sm.mode is Mode.FAILED and sm.episode.ended_because == "service missing: robot_bridge"
-    assert of(StopArm, tr)
+    assert of(StopArm, tr) == [StopArm(True, "service missing: robot_bridge")]  # the policy still drives
+
+
+def test_the_controller_dying_stops_the_arm_at_once():
+    """Nobody commands the arm any more: the quick stop the bridge makes on the same liveliness loss, so
+    the stop does not depend on which of the two reaches the arm first."""
+    sm = machine()
+    sm.run(0.0, "ram", mode="e2e")
+    tr = sm.service_missing(2.0, "planner")  # the end-to-end policy runs in the planner service
+    assert of(StopArm, tr) == [StopArm(False, "service missing: planner")]
 
 
 def test_estop_is_immediate_and_latched():
