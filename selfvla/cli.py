@@ -251,10 +251,11 @@ def _add_data_commands(sub) -> None:
     rec.add_argument("--stop-after", choices=["end", "approach", "correction"], default="end",
                      help="end the episode at the planner's (approach) or the corrector's (correction) stop token")
     rec.add_argument("--takeover", metavar="CHECKPOINT",
-                     help="a learned planner approaches first; the operator takes over at its stop token or after "
+                     help="a learned planner (or corrector: the checkpoint's role) drives each approach (each "
+                          "correction) first; the operator takes over at its stop token or after "
                           "--takeover-after-s, and only the operator's part is recorded (HG-DAgger)")
     rec.add_argument("--takeover-after-s", type=float, nargs=2, default=(2.0, 12.0), metavar=("MIN", "MAX"),
-                     help="range of the takeover time when the learned planner has not stopped (s)")
+                     help="range of the takeover time when the learned policy has not stopped (s)")
     rec.add_argument("--resume", action="store_true", help="continue an interrupted run (also the default)")
     rec.add_argument("--config", help="cell config the in-process cell is made from (default: the built-in one)")
     rec.add_argument("--attach", metavar="CELL_CONFIG",

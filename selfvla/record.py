@@ -13,6 +13,7 @@ N independent cells, one process each.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import logging
 import multiprocessing as mp
@@ -31,7 +32,7 @@ from selfvla.ctl import start_episode
 from services.common.config import CellConfig, Frozen, load_config
 from services.common.lifetime import die_with_parent
 from services.common.logs import log_event
-from vla.data.episode import list_episodes, remove_stale_temporaries, write_episode
+from vla.data.episode import PHASES, list_episodes, remove_stale_temporaries, write_episode
 from vla.data.errors import DataError
 from vla.data.recorder import BusRecorder, assemble_episode, episode_report
 
@@ -64,9 +65,11 @@ class RecordConfig(Frozen):
     stop_after: Literal["end", "approach", "correction"] = "end"
     # Overrides of the bridge's motion limits (fields of MotionLimits), on top of the cell config's.
     limits: dict[str, float] = {}
-    # Expert takeover (HG-DAgger): a learned planner checkpoint drives the approach first, seeing only
-    # what the bridge publishes; the operator takes over when it emits its stop token or after a time
-    # drawn from takeover_after_s (s, robot time), and only the operator's part is recorded.
+    # Expert takeover (HG-DAgger): a learned checkpoint drives first, seeing only what the bridge
+    # publishes: a planner's the approach, a corrector's each correction (the checkpoint's role says
+    # which). The operator takes over when it emits its stop token or after a time drawn from
+    # takeover_after_s (s, robot time, from the start of the phase), and only the operator's part of
+    # that phase is recorded.
     takeover_checkpoint: str | None = None
     takeover_after_s: tuple[float, float] = (2.0, 12.0)
     # The bridge's observation rate while recording (Hz; None: the cell config's, 30 Hz by default).
@@ -135,16 +138,33 @@ def plan_episode(config: RecordConfig, index: int, placements: str, failure_shar
                        grasp_failure=failing, failure_kind=kind, options=options)
 
 
+def takeover_role(config: RecordConfig) -> str | None:
+    """The role whose phases the learned checkpoint drives before the operator takes over, if any."""
+    return None if config.takeover_checkpoint is None else _checkpoint_role(config.takeover_checkpoint)
+
+
+@functools.cache
+def _checkpoint_role(checkpoint: str) -> str:
+    from vla.checkpoints import resolve_checkpoint
+    from vla.compact.checkpoint import Checkpoint
+
+    role = Checkpoint.load(resolve_checkpoint(checkpoint)).role
+    if role not in ("planner", "corrector"):
+        raise DataError(f"an expert takes over from a planner or a corrector, not from a {role} checkpoint")
+    return role
+
+
 def recording_cell(config: RecordConfig, cell_config: str | CellConfig | None = None) -> CellConfig:
     """The cell a recording brings up: the cell config's, in fast pacing, with the scripted operator."""
     base = cell_config if isinstance(cell_config, CellConfig) else load_config(cell_config)
     bridge: dict = {"pacing": "fast", "limits": dict(config.limits)}
     if config.obs_hz is not None:
         bridge["core"] = {"obs_hz": config.obs_hz}
+    role = takeover_role(config)
     return base.with_overrides({"services": {
         "robot_bridge": bridge,
-        "planner": {"backend": "scripted", "takeover_checkpoint": config.takeover_checkpoint},
-        "corrector": {"backend": "scripted"},
+        **{r: {"backend": "scripted", "takeover_checkpoint": config.takeover_checkpoint if r == role else None}
+           for r in ("planner", "corrector")},
         "supervisor": {"planner_backend": "scripted", "corrector_backend": "scripted"},
     }})
 
@@ -185,27 +205,69 @@ def record_one(session, cell: CellConfig, recorder: BusRecorder, task: str, plan
     if simulated:
         meta["placement"] = _placement_meta(plan)
     episode = assemble_episode(recorder.take(), episode_id, meta)
-    return _operator_part(episode, plan, config) if config.takeover_checkpoint else episode
+    if not config.takeover_checkpoint:
+        return episode
+    if takeover_role(config) == "corrector":
+        return _corrections_taken_over(episode, plan, config)
+    return _approach_taken_over(episode, plan, config)
 
 
-def _operator_part(episode, plan: EpisodePlan, config: RecordConfig):
-    """After an expert takeover, only the operator's part: the frames from the first observation the
-    operator answered (the state taken over: it may stop at once, and that is a stop example too)."""
+def _policy_answers(episode, role: str) -> list:
+    """The role's chunks and stop tokens on the episode's bus, in order."""
     from schemas import codec
 
-    answers = [codec.decode(v) for k, v in episode.bus if k in ("robot/cmd/servo", "planner/stop")]
-    planner = [a for a in answers if a.source == "planner"]
+    answers = [codec.decode(v) for k, v in episode.bus if k in ("robot/cmd/servo", f"{role}/stop")]
+    return [a for a in answers if a.source == role]
+
+
+def _corrections_taken_over(episode, plan: EpisodePlan, config: RecordConfig):
+    """After expert takeovers of the corrector, only the operator's part of each correction: its frames
+    from the first observation the operator answered in that correction (the learned corrector's
+    frames before it are left out, its chunks stay on the bus). A correction the operator never took
+    over is left out whole. The rest of the episode (approach, skill) is the operator's already."""
+    answers = _policy_answers(episode, "corrector")
+    f = episode.frames
+    correction = f["phase"] == PHASES.index("correction")
+    keep = ~correction
+    after_s = plan.options.operator.takeover_after_s
+    taken = []
+    for epoch in np.unique(f["epoch"][correction]):
+        mine = [a for a in answers if a.epoch == epoch]
+        first = next((a for a in mine if a.policy == "scripted"), None)
+        phase = correction & (f["epoch"] == epoch)
+        if first is None or not (from_taken := phase & (f["obs_seq"] >= first.obs_seq)).any():
+            taken.append({"epoch": int(epoch), "because": "never"})
+            continue
+        keep |= from_taken
+        t_first = _frame_time(episode, mine[0].obs_seq)  # the learned corrector's first answer (its clock)
+        t_taken = _frame_time(episode, first.obs_seq)
+        taken.append({"epoch": int(epoch), "because": "time" if t_taken - t_first >= after_s - 1e-6 else "stop",
+                      "t_s": round(t_taken - t_first, 3), "after_s": round(after_s, 3)})
+    part = episode.select(np.flatnonzero(keep))
+    part.meta["takeover"] = {"role": "corrector", "checkpoint": config.takeover_checkpoint, "corrections": taken}
+    part.meta["frames"] = len(part)
+    part.bus = episode.bus
+    return part
+
+
+def _frame_time(episode, obs_seq: int) -> float:
+    return float(episode.frames["t"][episode.frames["obs_seq"] == obs_seq][0])
+
+
+def _approach_taken_over(episode, plan: EpisodePlan, config: RecordConfig):
+    """After an expert takeover, only the operator's part: the frames from the first observation the
+    operator answered (the state taken over: it may stop at once, and that is a stop example too)."""
+    planner = _policy_answers(episode, "planner")
     taken = next((a for a in planner if a.policy == "scripted"), None)
     if taken is None or not planner:
         raise DataError(f"episode {plan.index}: the operator never took over from {config.takeover_checkpoint}")
     seqs = episode.frames["obs_seq"]
-    t0 = float(episode.frames["t"][seqs == planner[0].obs_seq][0])
-    t_taken = float(episode.frames["t"][seqs == taken.obs_seq][0])
+    t0, t_taken = _frame_time(episode, planner[0].obs_seq), _frame_time(episode, taken.obs_seq)
     last_learned = [a for a in planner if a.policy != "scripted" and a.obs_seq < taken.obs_seq][-1:]
-    t_learned = float(episode.frames["t"][seqs == last_learned[0].obs_seq][0]) if last_learned else t0
+    t_learned = _frame_time(episode, last_learned[0].obs_seq) if last_learned else t0
     after_s = plan.options.operator.takeover_after_s
     part = episode.select(np.flatnonzero(seqs >= taken.obs_seq))
-    part.meta["takeover"] = {"because": "time" if t_taken - t0 >= after_s - 1e-6 else "stop",
+    part.meta["takeover"] = {"role": "planner", "because": "time" if t_taken - t0 >= after_s - 1e-6 else "stop",
                              "t_s": round(t_taken - t0, 3), "after_s": round(after_s, 3),
                              "last_learned_t_s": round(t_learned - t0, 3),
                              "checkpoint": config.takeover_checkpoint}
@@ -296,6 +358,8 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
     if cells < 1 or (attach is not None and cells != 1):
         raise DataError("--cells N needs N >= 1, and attaches to one running cell only")
     config = config or RecordConfig()
+    if takeover_role(config) == "corrector" and failure_share == 0.0:
+        raise DataError("a corrector takeover needs failures to correct: a --failure-share above 0")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     run = _run_settings(task, placements, failure_share, seed, config)

@@ -170,8 +170,9 @@ def dataset_episodes(kind: str, raw: Episode) -> list[Episode]:
         parts = [(s, "correction") for s in correction_segments(raw)]
         parts += [(s, "pick_and_lift") for s in pick_and_lift_segments(raw)]
     elif kind == "e2e":  # whole successful episodes only: not those a recording cut short (--stop-after)
-        report = raw.meta.get("report", {})
-        done = report.get("final_success", False) and not raw.meta.get("ended_because", "").startswith("stopped after")
+        report = raw.meta.get("report", {})  # nor those an expert took over (a learned policy's frames left out)
+        cut = raw.meta.get("ended_because", "").startswith("stopped after")
+        done = report.get("final_success", False) and not cut and "takeover" not in raw.meta
         return [raw.select(np.arange(len(raw)))] if done else []
     else:
         raise DataError(f"unknown dataset kind {kind!r}; have {KINDS}")
