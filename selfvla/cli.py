@@ -170,8 +170,13 @@ def _cmd_train(args) -> int:
                         size=args.wrist_crop[2]),) if args.wrist_crop else ()
     model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size, crops=crops)
     config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
+    init = None
+    if args.init:
+        from vla.checkpoints import resolve_checkpoint
+
+        init = resolve_checkpoint(args.init)
     result = train(args.role, [Path(d) for d in args.data], Path(args.out), float(args.hz), model, config,
-                   command=shlex.join(["selfvla", *sys.argv[1:]]))
+                   command=shlex.join(["selfvla", *sys.argv[1:]]), init=init)
     print(json.dumps(result, indent=2))
     return 0
 
@@ -407,6 +412,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "fractions of the image (e.g. 0.5 0.64 0.42: where the component lies at the pre-grasp pose)")
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--init", metavar="CHECKPOINT",
+                    help="go on from this checkpoint (a file, or a shipped name) of the same role and rate: its "
+                         "weights, views and normalisation (the image and crop options are then its own)")
     tr.set_defaults(fn=_cmd_train)
     chaos = sub.add_parser("chaos", help="SIGKILL each process of a real cell at drawn moments of episodes; "
                            "time to arm rest, to the report, and the next episode's outcome")

@@ -20,6 +20,7 @@ from vla.compact.model import CompactVLA, CropConfig, ModelConfig, parameter_cou
 from vla.compact.train import TrainConfig, chunk_targets, train
 from vla.data.cli import build
 from vla.data.episode import PHASES, encode_jpeg, list_episodes, read_episode
+from vla.data.errors import DataError
 
 TINY = RecordConfig(stop_after="approach", noise_m=0.002)
 
@@ -125,6 +126,25 @@ def test_training_lowers_the_loss_and_writes_a_complete_checkpoint(trained):
     assert len(ck.meta["data_hash"]) == 64 and ck.meta["frames"] == result["frames"] > 20
     assert np.all(ck.norm.action_std > 0) and ck.norm.state_mean.shape == (STATE_DIM,)
     assert result["size_bytes"] < 10e6
+
+
+def test_training_goes_on_from_a_checkpoint_with_its_weights_views_and_normalisation(trained):
+    tmp, _, _, out, result = trained
+    first = Checkpoint.load(out)
+    again = tmp / "planner_more.pt"
+    # the model options given are not used: the view and sizes are the checkpoint's
+    train("planner", [tmp / "ds" / "planner_10hz"], again, 10.0, ModelConfig(image_size=64),
+          TrainConfig(steps=10, batch_size=16, log_every=5, threads=1, lr=1e-4), progress=False, init=out)
+    ck = Checkpoint.load(again)
+    assert ck.model_config == first.model_config and ck.meta["init"]["checkpoint"] == str(out)
+    assert np.array_equal(ck.norm.action_std, first.norm.action_std)
+    before = [json.loads(line)["loss"] for line in Path(result["log"]).read_text().splitlines()]
+    after = [json.loads(line)["loss"] for line in again.with_suffix(".train.jsonl").read_text().splitlines()]
+    # it starts where the first run ended (its loss, not a fresh network's), and the weights moved on
+    assert after[0] < before[0] / 2
+    assert any(not torch.equal(ck.state_dict[k], first.state_dict[k]) for k in first.state_dict)
+    with pytest.raises(DataError, match="cannot start a 10 Hz corrector"):
+        train("corrector", [tmp / "ds" / "planner_10hz"], tmp / "x.pt", 10.0, init=out, progress=False)
 
 
 def _observation(ep, k: int, cameras=("wrist", "side")) -> Observation:

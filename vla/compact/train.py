@@ -166,18 +166,29 @@ def evaluate(model: CompactVLA, batches: _Batches, index: np.ndarray, config: Tr
 
 
 def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: ModelConfig = ModelConfig(),
-          config: TrainConfig = TrainConfig(), progress: bool = True, command: str = "") -> dict:
+          config: TrainConfig = TrainConfig(), progress: bool = True, command: str = "",
+          init: Path | None = None) -> dict:
+    """``init``: a checkpoint of the same role and rate to go on from (fine-tuning on new data, e.g.
+    expert takeovers): its weights, its model config and its normalisation, so what it learned keeps
+    its meaning; ``model_config`` is then unused."""
     if role not in ROLES:
         raise DataError(f"role must be one of {ROLES}, not {role!r}")
+    start = Checkpoint.load(init) if init is not None else None
+    if start is not None:
+        if start.role != role or abs(start.hz - hz) > 1e-6:
+            raise DataError(f"{init} is a {start.hz:g} Hz {start.role} checkpoint: it cannot start a {hz:g} Hz {role}")
+        model_config = start.model_config
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
     samples = load_samples(data_dirs, model_config, progress)
     if abs(samples.fps - hz) > 1e-6:
         raise DataError(f"the data is at {samples.fps:g} Hz, not the {hz:g} Hz asked for")
     train_idx, val_idx = split_episodes(samples, config.validation_share, config.seed)
-    norm = normalization(samples, train_idx)
+    norm = start.norm if start is not None else normalization(samples, train_idx)
     batches = _Batches(samples, norm)
     model = CompactVLA(model_config)
+    if start is not None:
+        model.load_state_dict(start.state_dict)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
@@ -209,7 +220,9 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
             "data_hash": data_hash(data_dirs), "frames": len(samples), "train_frames": int(len(train_idx)),
             "val_frames": int(len(val_idx)), "tasks": samples.tasks, "parameters": parameter_count(model),
             "metrics": metrics, "train_seconds": round(time.perf_counter() - t0, 1), "command": command,
-            "torch": str(torch.__version__)}
+            "torch": str(torch.__version__),
+            **({"init": {"checkpoint": str(init), "data_hash": start.meta.get("data_hash"),
+                         "data": start.meta.get("data")}} if start is not None else {})}
     state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     path = Checkpoint(model_config, norm, state, role, hz, meta).save(out)
     return {"checkpoint": str(path), "size_bytes": path.stat().st_size, "log": str(log_path),
