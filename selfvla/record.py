@@ -17,6 +17,7 @@ import functools
 import json
 import logging
 import multiprocessing as mp
+import multiprocessing.connection
 import os
 import time
 from collections.abc import Iterator
@@ -38,6 +39,7 @@ from vla.data.recorder import BusRecorder, assemble_episode, episode_report
 
 _RUN_FILE = "recording.json"
 MAX_LOST_IN_A_ROW = 3  # episodes that could not be recorded, one after the other: the cell is stuck
+MAX_CELL_DEATHS = 3  # cell processes of one recording that died (replaced until then)
 _log = logging.getLogger("record")
 FailureKind = Literal["pickup", "transport", "carry", "mixed"]
 
@@ -342,8 +344,83 @@ def _abort(session, cell: CellConfig) -> None:
         log_event(_log, logging.WARNING, "abort not answered", error=str(exc))
 
 
-def _worker(args: tuple) -> list[dict]:
-    return _record_share(*args)
+def _cell_worker(conn, share: tuple) -> None:
+    """One cell's process: its rows when its share is done, or the error that ended it."""
+    die_with_parent()  # a recording never runs on unowned
+    try:
+        conn.send(("rows", _record_share(*share)))
+    except Exception as exc:
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    conn.close()
+
+
+def _record_on_cells(shares: list[tuple], out: Path, bar: tqdm) -> tuple[list[dict], list[str]]:
+    """Each share on a cell process of its own; returns the rows and the cells that died. A cell
+    process that dies without its rows (a native crash, a kill) is replaced by a new one for what of
+    its share is not on disk yet: what it wrote stays, and the rows of those episodes are read back
+    from disk. ``MAX_CELL_DEATHS`` deaths stop the recording (the rerun resumes)."""
+    ctx = mp.get_context("spawn")
+    rows: list[dict] = []
+    deaths: list[str] = []
+    running: list[tuple] = []
+    before = {i for i, _ in list_episodes(out)}
+
+    def launch(share: tuple) -> None:
+        ours, theirs = ctx.Pipe(duplex=False)
+        process = ctx.Process(target=_cell_worker, args=(theirs, share), daemon=True)
+        process.start()
+        theirs.close()
+        running.append((process, ours, share))
+
+    try:
+        for share in shares:
+            launch(share)
+        while running:
+            mp.connection.wait([c for _, c, _ in running] + [p.sentinel for p, _, _ in running], timeout=1.0)
+            bar.update(len(list_episodes(out)) - len(before) - bar.n)
+            for entry in list(running):
+                process, conn, share = entry
+                answer = _answer(conn)
+                if answer is None and process.is_alive():
+                    continue
+                running.remove(entry)
+                process.join(timeout=30)
+                if answer is not None and answer[0] == "error":
+                    raise DataError(f"a recording cell stopped: {answer[1]}")
+                if answer is not None:
+                    rows += answer[1]
+                    continue
+                todo = share[1]
+                written = {i for i, _ in list_episodes(out)}
+                rows += [_row_on_disk(out, i) for i in todo if i in written]
+                left = [i for i in todo if i not in written]
+                deaths.append(f"a cell died (exit {process.exitcode}) with {len(left)} of its episodes left")
+                log_event(_log, logging.WARNING, "recording cell died", exitcode=process.exitcode, left=len(left))
+                if len(deaths) >= MAX_CELL_DEATHS:
+                    raise DataError(f"{len(deaths)} recording cells died, the last with exit {process.exitcode}; "
+                                    "rerun to resume")
+                if left:
+                    launch((share[0], left, *share[2:]))
+    finally:
+        for process, conn, _ in running:
+            process.terminate()
+            process.join(timeout=10)
+            conn.close()
+    return rows, deaths
+
+
+def _answer(conn) -> tuple | None:
+    try:
+        return conn.recv() if conn.poll() else None
+    except EOFError:  # the cell's end closed without an answer: it died
+        return None
+
+
+def _row_on_disk(out: Path, index: int) -> dict:
+    from vla.data.episode import episode_dir, read_episode
+
+    episode = read_episode(episode_dir(out, index), images=False)
+    return {**episode.meta, "success": episode.privileged.get("success", False)}
 
 
 def record(task: str, episodes: int, out: str | Path, placements: str = "paper8", failure_share: float = 0.2,
@@ -375,24 +452,20 @@ def record(task: str, episodes: int, out: str | Path, placements: str = "paper8"
     done = {i for i, _ in list_episodes(out)}
     todo = [i for i in range(episodes) if i not in done]
     t0 = time.monotonic()
+    deaths: list[str] = []
     if cells == 1:
         results = _record_share(task, todo, str(out), placements, failure_share, seed, config, cell_config, attach,
                                 progress)
     else:
         shares = [(task, todo[k::cells], str(out), placements, failure_share, seed, config, cell_config, None, False)
                   for k in range(cells)]
-        # the workers die with this process, however it dies: a recording never runs on unowned
-        with mp.get_context("spawn").Pool(cells, initializer=die_with_parent) as pool:
-            pending = pool.map_async(_worker, shares)
-            with tqdm(total=len(todo), desc=f"record {task} ({cells} cells)", unit="ep", disable=not progress) as bar:
-                while not pending.ready():
-                    pending.wait(1.0)
-                    bar.update(len(list_episodes(out)) - len(done) - bar.n)
-            results = [r for share in pending.get() for r in share]
+        with tqdm(total=len(todo), desc=f"record {task} ({cells} cells)", unit="ep", disable=not progress) as bar:
+            results, deaths = _record_on_cells([s for s in shares if s[1]], out, bar)
     lost = [r for r in results if "lost" in r]
     results = [r for r in results if "lost" not in r]
     minutes = (time.monotonic() - t0) / 60.0
     return {"out": str(out), "recorded": len(results), "skipped": len(done & set(range(episodes))), "cells": cells,
+            "cell_deaths": deaths,
             "lost": {r["episode_index"]: r["lost"] for r in lost},
             "episodes_per_minute": round(len(results) / minutes, 2) if results and minutes > 0 else None,
             "success": sum(bool(m["success"]) for m in results), "corrections": sum(m["corrections"] for m in results),

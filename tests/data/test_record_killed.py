@@ -1,12 +1,17 @@
 """A recorder SIGKILLed in the middle of a recording leaves every finished episode whole and readable,
-and no half-written one visible; the next run clears the leftovers and carries on."""
+and no half-written one visible; the next run clears the leftovers and carries on. One of several
+recording cells killed is replaced, and the recording completes."""
 
+import multiprocessing
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
+from selfvla.record import record
+from tests.data.test_pipeline import TINY, TINY_CELL
 from vla.data.episode import list_episodes, read_episode, remove_stale_temporaries
 
 
@@ -35,3 +40,28 @@ def test_a_killed_recording_keeps_its_finished_episodes_and_hides_the_rest(tmp_p
     assert visible == sorted(["recording.json", *(p.name for _, p in finished)])
     remove_stale_temporaries(out)  # what the next `selfvla record` does first
     assert sorted(p.name for p in out.iterdir()) == visible
+
+
+def test_a_recording_cell_that_dies_is_replaced_and_the_recording_completes(tmp_path):
+    """``--cells 2``: one cell's process SIGKILLed (as a native crash ends it) after the first episode is
+    written; a new cell records what of its share was not on disk, and the summary says so."""
+    out = tmp_path / "raw"
+    summary: dict = {}
+    recording = threading.Thread(target=lambda: summary.update(
+        record("ram", 6, out, config=TINY, cell_config=TINY_CELL, progress=False, cells=2)), daemon=True)
+    recording.start()
+    try:
+        deadline = time.monotonic() + 300
+        while not list_episodes(out) and recording.is_alive() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        cells = multiprocessing.active_children()
+        assert list_episodes(out) and len(cells) == 2, "no episode came" if recording.is_alive() else summary
+        os.kill(cells[0].pid, signal.SIGKILL)  # each cell has two or more of its three episodes left
+        recording.join(timeout=600)
+        assert not recording.is_alive()
+    finally:
+        for child in multiprocessing.active_children():
+            child.kill()
+    assert [i for i, _ in list_episodes(out)] == list(range(6))
+    assert summary["recorded"] == 6 and len(summary["cell_deaths"]) == 1, summary
+    assert summary["cell_deaths"][0].startswith(f"a cell died (exit -{int(signal.SIGKILL)})")
