@@ -7,7 +7,9 @@ planner is the scripted (privileged) one by default, so the probe measures the c
 ``--planner torch`` puts the learned planner in front of it.
 
 Per trial: whether the drop was seen (a corrector phase), whether the part was recovered (the episode's
-final success after a correction), the time from the drop to the corrector's stop token (its phase in
+final success after a correction), whether the corrector regrasped it (recovered, and the resumed
+skill placed it: not a part that came to rest in the tray by itself while the corrector ran out of
+time), the time from the drop to the corrector's stop token (its phase in
 the timeline), its attempts; over all trials, the corrector's inference time per chunk from its
 service's status."""
 
@@ -42,6 +44,7 @@ def correction_row(seed: int, report: EpisodeReport | None, refusal: str = "", s
     phases = [] if report is None else [e for e in report.timeline if e.mode is Mode.CORRECTOR]
     row["dropped"] = bool(phases)
     row["recovered"] = bool(phases) and bool(row["final_success"])
+    row["regrasped"] = row["recovered"] and report is not None and report.timeline[-1].mode is Mode.DONE
     # from the first drop to the last corrector stop token (resumed skills in between included)
     row["recover_s"] = round(phases[-1].t_end - phases[0].t_start, 2) if phases else None
     return row
@@ -57,12 +60,14 @@ def corrector_probe(task: str, trials: int, seed: int, corrector: str = "torch",
                                           f"corrector {task}", progress, row_status=True)
     dropped = [r for r in rows if r["dropped"]]
     recovered = [r for r in dropped if r["recovered"]]
+    regrasped = [r for r in recovered if r["regrasped"]]
     gave_up = [r for r in dropped if _given_up(r)]
     extra = [s["services"]["corrector"].get("extra", {}) for s in statuses]
     return {"task": task, "corrector": corrector, "checkpoint": checkpoint if corrector == "torch" else None,
             "planner": planner, "split": split, "knock_out": knock_out, "trials": trials, "dropped": len(dropped),
             "recovered": len(recovered), "recovery_rate": round(len(recovered) / len(dropped), 3) if dropped else None,
-            "gave_up": len(gave_up), "recovery_rate_not_given_up": _rate(len(recovered), len(dropped) - len(gave_up)),
+            "regrasped": len(regrasped), "gave_up": len(gave_up),
+            "recovery_rate_not_given_up": _rate(len(recovered), len(dropped) - len(gave_up)),
             "by_failure": by_failure(rows),
             "time_to_recover_s": percentiles([r["recover_s"] for r in recovered]) or {},
             "corrector_attempts": percentiles([r["corrector_attempts"] for r in dropped]) or {},
@@ -78,10 +83,11 @@ def by_failure(rows: list[dict]) -> dict[str, dict[str, int]]:
     for r in rows:
         f = r.get("carry_failure")
         name = f"{f['phase']} {f['kind']}" if f else "fixed"
-        n = out.setdefault(name, {"trials": 0, "dropped": 0, "recovered": 0, "gave_up": 0})
+        n = out.setdefault(name, {"trials": 0, "dropped": 0, "recovered": 0, "regrasped": 0, "gave_up": 0})
         n["trials"] += 1
         n["dropped"] += int(r["dropped"])
         n["recovered"] += int(r["recovered"])
+        n["regrasped"] += int(r["regrasped"])
         n["gave_up"] += int(_given_up(r))
     return dict(sorted(out.items()))
 
