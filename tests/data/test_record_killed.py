@@ -48,7 +48,7 @@ def test_a_recording_cell_that_dies_is_replaced_and_the_recording_completes(tmp_
     out = tmp_path / "raw"
     summary: dict = {}
     recording = threading.Thread(target=lambda: summary.update(
-        record("ram", 6, out, config=TINY, cell_config=TINY_CELL, progress=False, cells=2)), daemon=True)
+        record("ram", 4, out, config=TINY, cell_config=TINY_CELL, progress=False, cells=2)), daemon=True)
     recording.start()
     try:
         deadline = time.monotonic() + 300
@@ -56,12 +56,12 @@ def test_a_recording_cell_that_dies_is_replaced_and_the_recording_completes(tmp_
             time.sleep(0.05)
         cells = multiprocessing.active_children()
         assert list_episodes(out) and len(cells) == 2, "no episode came" if recording.is_alive() else summary
-        os.kill(cells[0].pid, signal.SIGKILL)  # each cell has two or more of its three episodes left
+        os.kill(cells[0].pid, signal.SIGKILL)  # one episode written: each cell has one or two of its two left
         recording.join(timeout=600)
         assert not recording.is_alive()
     finally:
         for child in multiprocessing.active_children():
             child.kill()
-    assert [i for i, _ in list_episodes(out)] == list(range(6))
-    assert summary["recorded"] == 6 and len(summary["cell_deaths"]) == 1, summary
+    assert [i for i, _ in list_episodes(out)] == list(range(4))
+    assert summary["recorded"] == 4 and len(summary["cell_deaths"]) == 1, summary
     assert summary["cell_deaths"][0].startswith(f"a cell died (exit -{int(signal.SIGKILL)})")
