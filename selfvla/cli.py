@@ -170,11 +170,9 @@ def _cmd_train(args) -> int:
                         size=args.wrist_crop[2]),) if args.wrist_crop else ()
     model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size, crops=crops)
     config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
-    init = None
-    if args.init:
-        from vla.checkpoints import resolve_checkpoint
+    from vla.checkpoints import resolve_checkpoint
 
-        init = resolve_checkpoint(args.init)
+    init = resolve_checkpoint(args.init) if args.init else None
     result = train(args.role, [Path(d) for d in args.data], Path(args.out), float(args.hz), model, config,
                    command=shlex.join(["selfvla", *sys.argv[1:]]), init=init)
     print(json.dumps(result, indent=2))

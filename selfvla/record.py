@@ -207,11 +207,11 @@ def record_one(session, cell: CellConfig, recorder: BusRecorder, task: str, plan
     if simulated:
         meta["placement"] = _placement_meta(plan)
     episode = assemble_episode(recorder.take(), episode_id, meta)
-    if not config.takeover_checkpoint:
+    role = takeover_role(config)
+    if role is None:
         return episode
-    if takeover_role(config) == "corrector":
-        return _corrections_taken_over(episode, plan, config)
-    return _approach_taken_over(episode, plan, config)
+    taken_over = _corrections_taken_over if role == "corrector" else _approach_taken_over
+    return taken_over(episode, plan, config)
 
 
 def _policy_answers(episode, role: str) -> list:
@@ -241,19 +241,29 @@ def _corrections_taken_over(episode, plan: EpisodePlan, config: RecordConfig):
             taken.append({"epoch": int(epoch), "because": "never"})
             continue
         keep |= from_taken
-        t_first = _frame_time(episode, mine[0].obs_seq)  # the learned corrector's first answer (its clock)
-        t_taken = _frame_time(episode, first.obs_seq)
-        taken.append({"epoch": int(epoch), "because": "time" if t_taken - t_first >= after_s - 1e-6 else "stop",
-                      "t_s": round(t_taken - t_first, 3), "after_s": round(after_s, 3)})
-    part = episode.select(np.flatnonzero(keep))
-    part.meta["takeover"] = {"role": "corrector", "checkpoint": config.takeover_checkpoint, "corrections": taken}
-    part.meta["frames"] = len(part)
-    part.bus = episode.bus
-    return part
+        # from the learned corrector's first answer (the takeover's clock) to the operator's
+        taken.append({"epoch": int(epoch), **_takeover_time(episode, mine[0].obs_seq, first.obs_seq, after_s)})
+    return _operator_frames(episode, keep, {"role": "corrector", "checkpoint": config.takeover_checkpoint,
+                                            "corrections": taken})
 
 
 def _frame_time(episode, obs_seq: int) -> float:
     return float(episode.frames["t"][episode.frames["obs_seq"] == obs_seq][0])
+
+
+def _takeover_time(episode, first_learned_seq: int, taken_seq: int, after_s: float) -> dict:
+    """Why and when the operator took over: at the drawn time, or earlier at the learned policy's stop."""
+    t = _frame_time(episode, taken_seq) - _frame_time(episode, first_learned_seq)
+    return {"because": "time" if t >= after_s - 1e-6 else "stop", "t_s": round(t, 3), "after_s": round(after_s, 3)}
+
+
+def _operator_frames(episode, keep: np.ndarray, takeover: dict):
+    """The episode's frames where ``keep``, its takeover noted, its whole bus kept."""
+    part = episode.select(np.flatnonzero(keep))
+    part.meta["takeover"] = takeover
+    part.meta["frames"] = len(part)
+    part.bus = episode.bus
+    return part
 
 
 def _approach_taken_over(episode, plan: EpisodePlan, config: RecordConfig):
@@ -263,19 +273,13 @@ def _approach_taken_over(episode, plan: EpisodePlan, config: RecordConfig):
     taken = next((a for a in planner if a.policy == "scripted"), None)
     if taken is None or not planner:
         raise DataError(f"episode {plan.index}: the operator never took over from {config.takeover_checkpoint}")
-    seqs = episode.frames["obs_seq"]
-    t0, t_taken = _frame_time(episode, planner[0].obs_seq), _frame_time(episode, taken.obs_seq)
+    t0 = _frame_time(episode, planner[0].obs_seq)
     last_learned = [a for a in planner if a.policy != "scripted" and a.obs_seq < taken.obs_seq][-1:]
     t_learned = _frame_time(episode, last_learned[0].obs_seq) if last_learned else t0
-    after_s = plan.options.operator.takeover_after_s
-    part = episode.select(np.flatnonzero(seqs >= taken.obs_seq))
-    part.meta["takeover"] = {"role": "planner", "because": "time" if t_taken - t0 >= after_s - 1e-6 else "stop",
-                             "t_s": round(t_taken - t0, 3), "after_s": round(after_s, 3),
-                             "last_learned_t_s": round(t_learned - t0, 3),
-                             "checkpoint": config.takeover_checkpoint}
-    part.meta["frames"] = len(part)
-    part.bus = episode.bus
-    return part
+    when = _takeover_time(episode, planner[0].obs_seq, taken.obs_seq, plan.options.operator.takeover_after_s)
+    return _operator_frames(episode, episode.frames["obs_seq"] >= taken.obs_seq, {
+        "role": "planner", **when, "last_learned_t_s": round(t_learned - t0, 3),
+        "checkpoint": config.takeover_checkpoint})
 
 
 @contextlib.contextmanager
@@ -330,7 +334,7 @@ def _record_share(task: str, todo: list[int], out: str, placements: str, failure
                     continue
                 in_a_row = 0
                 write_episode(Path(out), i, episode)
-                results.append({**episode.meta, "success": episode.privileged.get("success", False)})
+                results.append(_row(episode))
         finally:
             recorder.close()
     return results
@@ -416,11 +420,15 @@ def _answer(conn) -> tuple | None:
         return None
 
 
+def _row(episode) -> dict:
+    """A written episode's row of the recording's summary."""
+    return {**episode.meta, "success": episode.privileged.get("success", False)}
+
+
 def _row_on_disk(out: Path, index: int) -> dict:
     from vla.data.episode import episode_dir, read_episode
 
-    episode = read_episode(episode_dir(out, index), images=False)
-    return {**episode.meta, "success": episode.privileged.get("success", False)}
+    return _row(read_episode(episode_dir(out, index), images=False))
 
 
 def record(task: str, episodes: int, out: str | Path, placements: str = "paper8", failure_share: float = 0.2,

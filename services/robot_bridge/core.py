@@ -108,7 +108,7 @@ class StepOutput:
 class ArmStop:
     """The last stop of a moving arm: when (robot time), how, and why."""
     t: float
-    quick: bool  # False: a controlled stop (decelerating along the motion)
+    controlled: bool  # decelerating along the motion; else a quick stop (the estop's deceleration)
     cause: str
 
 
@@ -311,15 +311,13 @@ class BridgeCore:
             self._command_gripper(setpoint.gripper)
         if setpoint.active:
             if not self.robot.set_tcp_target(setpoint.pose, setpoint.velocity):
-                self._record_stop(quick=True, cause="setpoint unreachable")
-                self.executor.stop(controlled=False)
+                self._stop_executor(controlled=False, cause="setpoint unreachable")
                 out.unreachable = True
                 self._report(out, "rejected", "IK failed: target unreachable within joint limits")
         self._track_gripper_settle(now, out)
         self._track_progress(out)
         if self.watchdog.check(now):
-            self._record_stop(quick=False, cause="servo watchdog")
-            self.executor.stop(controlled=True)
+            self._stop_executor(controlled=True, cause="servo watchdog")
             self.watchdog.set_required(False, now)
             out.watchdog_stop = True
         self.robot.step()
@@ -432,16 +430,17 @@ class BridgeCore:
 
     # --- a robot whose controller runs the paths ------------------------------------------------
 
-    def _record_stop(self, quick: bool, cause: str) -> None:
+    def _stop_executor(self, controlled: bool, cause: str) -> None:
+        """Stop the executor's motion; a stop of a moving arm is the last stop, with its cause."""
         if self.moving:
-            self.last_stop = ArmStop(self.robot.time, quick, cause[:200])
+            self.last_stop = ArmStop(self.robot.time, controlled, cause[:200])
+        self.executor.stop(controlled=controlled)
 
     def _halt(self, controlled: bool, cause: str) -> None:
         """Stop every motion. A controlled stop of a servo stream decelerates through the executor's own
         setpoints; a controller path, or any uncontrolled stop, is stopped by the controller too."""
-        self._record_stop(not controlled, cause)
         streaming = self.executor.state is not MotionState.IDLE
-        self.executor.stop(controlled=controlled)
+        self._stop_executor(controlled, cause)
         if self._controller_path is not None:
             self._end_controller_path(controlled)
         elif self._controller is not None and streaming and not controlled:
@@ -503,8 +502,7 @@ class BridgeCore:
             self.fault = fault  # set first: the halt below must not be refused
             self._report(out, "stopped", f"robot fault: {fault}")
             self.watchdog.set_required(False, robot.time)
-            self._record_stop(quick=True, cause=f"robot fault: {fault}")
-            self.executor.stop(controlled=False)
+            self._stop_executor(controlled=False, cause=f"robot fault: {fault}")
             if self._controller_path is not None:
                 self._controller_path.stop()
             self._controller_halt(controlled=False)

@@ -276,8 +276,8 @@ class SupervisorStateMachine:
             return Transition(True, "")
         # The controller gone, nobody commands the arm any more: the quick stop the bridge makes when it
         # sees the same loss itself (whichever of the two reaches the arm first, the stop is the same).
-        quick = service == self.controller
-        return Transition(True, "failed", tuple(self._fail(t, f"service missing: {service}", controlled=not quick)))
+        controlled = service != self.controller
+        return Transition(True, "failed", tuple(self._fail(t, f"service missing: {service}", controlled)))
 
     # --- restarts ----------------------------------------------------------------------------------
 

@@ -75,7 +75,7 @@ def test_the_planner_dying_while_it_drives_stops_the_arm_before_the_watchdog(ses
         # Acted on the liveliness, not on the watchdog: the bridge's own view of it, or the supervisor's
         # quick stop on the same loss, whichever reached the arm first (both see the one DELETE).
         stop = core.last_stop
-        assert stop.t < watchdog_deadline and stop.quick, stop
+        assert stop.t < watchdog_deadline and not stop.controlled, stop
         if bridge.controller_losses:
             assert stop.cause == "planner lost its liveliness" and bridge.controller_lost_t == stop.t
         else:

@@ -86,11 +86,11 @@ def test_the_same_controller_under_a_newer_epoch_keeps_its_motion():
 def test_the_bridge_records_the_first_stop_of_a_moving_arm_and_why():
     core, _robot = _carrying()
     core.service_lost("skills")
-    assert core.last_stop.quick and core.last_stop.cause == "skills lost its liveliness"
+    assert not core.last_stop.controlled and core.last_stop.cause == "skills lost its liveliness"
     first = core.last_stop
     core.stop(StopCommand(source="supervisor", epoch=1, controlled=False, reason="service missing: skills"))
     assert core.last_stop is first  # the arm was no longer moving: nothing more was stopped
 
     core, _robot = _carrying()
     core.stop(StopCommand(source="supervisor", epoch=1, reason="operator abort"))
-    assert not core.last_stop.quick and core.last_stop.cause == "stop from supervisor: operator abort"
+    assert core.last_stop.controlled and core.last_stop.cause == "stop from supervisor: operator abort"
