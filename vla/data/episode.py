@@ -1,8 +1,11 @@
 """One episode on disk: ``frames.npz`` (per-frame arrays), ``images.npz`` (JPEG bytes per camera,
 concatenated, with offsets, exactly as the bridge published them), ``meta.json``, ``bus.msgpack`` (the
 episode's other bus messages as they were on the wire: mode announcements, servo chunks, paths, stop
-tokens, skill status, drop events, refusals, the report) and ``privileged.json`` (labels from the
-simulation's ground truth, for data curation only: no policy input is ever made from them). Written to a
+tokens, skill status, drop events, refusals, the report), ``privileged.json`` (labels from the
+simulation's ground truth, for data curation only: no policy input is ever made from them) and
+``truth.npz`` (per-frame ground truth, simulation only: training targets of auxiliary losses, never a
+policy input either: ``component_position`` (N, 3) m, the part's base-frame position at each frame's
+time). Written to a
 temporary directory first and moved into place with ``os.replace``, so a directory named
 ``episode_NNNNNN`` is always complete.
 
@@ -48,6 +51,8 @@ class Episode:
     privileged: dict = field(default_factory=dict)
     # (key relative to the cell root, wire payload) of the episode's other bus messages, in arrival order.
     bus: list[tuple[str, bytes]] = field(default_factory=list)
+    # Per-frame simulation ground truth ((N, ...) arrays; empty on a real cell): training targets only.
+    truth: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.frames["t"])
@@ -57,7 +62,7 @@ class Episode:
         index = np.asarray(index, dtype=int)
         return Episode({k: v[index] for k, v in self.frames.items()},
                        {c: [imgs[i] for i in index] for c, imgs in self.images.items()}, dict(self.meta),
-                       dict(self.privileged))
+                       dict(self.privileged), truth={k: v[index] for k, v in self.truth.items()})
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int) -> bytes:
@@ -105,6 +110,8 @@ def write_episode(root: Path, index: int, episode: Episode) -> Path:
     if episode.privileged:
         (tmp / "privileged.json").write_text(json.dumps(
             {"note": PRIVILEGED_NOTE, **episode.privileged}, indent=2) + "\n", encoding="utf-8")
+    if episode.truth:
+        np.savez(tmp / "truth.npz", **episode.truth)
     if episode.bus:
         (tmp / "bus.msgpack").write_bytes(msgpack.packb([[k, v] for k, v in episode.bus], use_bin_type=True))
     if final.exists():
@@ -125,6 +132,10 @@ def read_episode(path: Path, images: bool = True, bus: bool = False) -> Episode:
             messages = [(k, v) for k, v in msgpack.unpackb((path / "bus.msgpack").read_bytes(), raw=False)]
         with np.load(path / "frames.npz") as f:
             frames = {k: f[k] for k in f.files}
+        truth: dict[str, np.ndarray] = {}
+        if (path / "truth.npz").exists():
+            with np.load(path / "truth.npz") as f:
+                truth = {k: f[k] for k in f.files}
         imgs: dict[str, list[bytes]] = {}
         if images:
             with np.load(path / "images.npz") as f:
@@ -133,7 +144,7 @@ def read_episode(path: Path, images: bool = True, bus: bool = False) -> Episode:
                     imgs[cam] = [flat[a:b] for a, b in zip(off[:-1], off[1:], strict=False)]
     except (OSError, KeyError, ValueError) as exc:
         raise DataError(f"{path}: cannot read episode: {exc}") from None
-    return Episode(frames, imgs, meta, privileged, messages)
+    return Episode(frames, imgs, meta, privileged, messages, truth)
 
 
 def remove_stale_temporaries(root: Path) -> None:

@@ -14,7 +14,8 @@ order. :func:`assemble_episode` (pure, no Zenoh) turns one episode's messages in
 - the action labels are increments of the commanded pose the bridge reports in each state.
 
 Ground truth (``sim/truth``, simulation only) gives curation labels only, kept apart in
-``Episode.privileged``: whether each correction ended holding the part, whether the part was placed.
+``Episode.privileged``: whether each correction ended holding the part, whether the part was placed;
+and per-frame targets of auxiliary training losses, kept apart in ``Episode.truth``: where the part was.
 """
 
 from __future__ import annotations
@@ -139,7 +140,8 @@ def assemble_episode(messages: list[BusMessage], episode_id: str, meta: dict | N
     bus = [(m.key, m.payload) for m in messages if not isinstance(m.message, (Observation, GroundTruth))
            and _belongs(m.message, episode_id, announcements)]
     t_end = report.timeline[-1].t_start if report.timeline else float("inf")
-    return Episode(frames, images, out_meta, _privileged(messages, announcements, t_end), bus)
+    return Episode(frames, images, out_meta, _privileged(messages, announcements, t_end), bus,
+                   _truth_frames(messages, announcements, frames["t"]))
 
 
 def _announcements(messages: list[BusMessage], episode_id: str) -> dict[int, ModeAnnouncement]:
@@ -250,19 +252,37 @@ def _belongs(message: Message, episode_id: str, announcements: dict[int, ModeAnn
     return epoch is None or epoch in announcements
 
 
+def _episode_truths(messages: list[BusMessage], announcements: dict[int, ModeAnnouncement]) -> list[GroundTruth]:
+    # Samples from before the episode's first announcement, or after its report, belong to the clock of
+    # another episode (a reset restarts it): only what arrived between the two counts.
+    first = next(i for i, m in enumerate(messages) if isinstance(m.message, ModeAnnouncement)
+                 and m.message.epoch in announcements)
+    episode_id = announcements[min(announcements)].episode_id
+    last = next((i for i, m in enumerate(messages) if i > first and isinstance(m.message, EpisodeReport)
+                 and m.message.episode_id == episode_id), len(messages))
+    return [m.message for m in messages[first:last] if isinstance(m.message, GroundTruth)]
+
+
+def _truth_frames(messages: list[BusMessage], announcements: dict[int, ModeAnnouncement],
+                  t: np.ndarray) -> dict[str, np.ndarray]:
+    """The part's position at each frame's time, interpolated between the ground-truth samples (10 Hz:
+    a part sliding after a push moves centimetres between two), held at the ends."""
+    truths = sorted(_episode_truths(messages, announcements), key=lambda g: g.t)
+    if not truths:
+        return {}
+    ts = np.array([g.t for g in truths])
+    xyz = np.array([g.component_pose[:3] for g in truths])
+    return {"component_position": np.column_stack([np.interp(t, ts, xyz[:, i]) for i in range(3)])}
+
+
 def _privileged(messages: list[BusMessage], announcements: dict[int, ModeAnnouncement], t_end: float) -> dict:
     """Curation labels from the simulation's ground truth (absent on a real cell): at each corrector
     stop token of the episode, whether the part was held; at the end, the truth flags."""
-    # Samples from before the episode's first announcement belong to the clock of the episode before
-    # (a reset restarts it): only what arrived after it counts.
-    first = next(i for i, m in enumerate(messages) if isinstance(m.message, ModeAnnouncement)
-                 and m.message.epoch in announcements)
-    truths = [m.message for m in messages[first:] if isinstance(m.message, GroundTruth)
-              and m.message.t <= t_end + 1e-9]
+    truths = [g for g in _episode_truths(messages, announcements) if g.t <= t_end + 1e-9]
     if not truths:
         return {}
     held = []
-    for m in messages[first:]:
+    for m in messages:
         stop = m.message
         if isinstance(stop, StopTokenEvent) and stop.source == "corrector" and stop.epoch in announcements:
             before = [g for g in truths if g.t <= stop.t + 1e-9]
