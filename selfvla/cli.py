@@ -168,8 +168,10 @@ def _cmd_train(args) -> int:
 
     crops = (CropConfig(camera="wrist", center_x=args.wrist_crop[0], center_y=args.wrist_crop[1],
                         size=args.wrist_crop[2]),) if args.wrist_crop else ()
-    model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size, crops=crops)
-    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
+    model = ModelConfig(chunk_steps=args.chunk_steps, image_size=args.image_size, crops=crops,
+                        part_head=args.part_weight > 0)
+    config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads,
+                         part_weight=args.part_weight)
     from vla.checkpoints import resolve_checkpoint
 
     init = resolve_checkpoint(args.init) if args.init else None
@@ -408,6 +410,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--wrist-crop", type=float, nargs=3, metavar=("CX", "CY", "SIZE"),
                     help="a third view: the full-resolution wrist-image window of side SIZE around (CX, CY), all "
                          "fractions of the image (e.g. 0.5 0.64 0.42: where the component lies at the pre-grasp pose)")
+    tr.add_argument("--part-weight", type=float, default=0.0,
+                    help="weight of an auxiliary loss on where the part is relative to the TCP (a training "
+                         "target from the recordings' simulation ground truth, truth.npz; never a policy input); "
+                         "0: no part head")
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--init", metavar="CHECKPOINT",

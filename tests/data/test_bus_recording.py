@@ -112,5 +112,21 @@ def test_commands_and_events_are_kept_and_ground_truth_only_as_privileged_labels
     assert not any(k.startswith("sim/") or k == "robot/obs" for k in keys)
     assert episode.privileged["correction_held"] == [True] and episode.privileged["success"]
     assert "correction_held" not in episode.meta and "truth_flags" not in episode.meta
+    assert not {"component_position", "component_pose"} & set(episode.frames)
     # the action labels replay the commanded poses
     assert np.all(np.isfinite(episode.frames["action"])) and episode.meta["fps"] == 30.0
+
+
+def test_the_parts_position_at_each_frame_is_kept_apart_as_ground_truth(recorded):
+    episode, *_ = recorded
+    part = episode.truth["component_position"]
+    phase = episode.frames["phase"]
+    assert part.shape == (len(episode), 3) and np.all(np.isfinite(part))
+    approach = part[phase == PHASES.index("approach")]
+    # at rest in its slot while the planner approaches, then carried to the tray: it ends far from there
+    assert np.ptp(approach, axis=0).max() < 1e-3
+    assert np.linalg.norm(part[-1, :2] - approach[0, :2]) > 0.1
+    # carried in the closed fingers after the correction: the TCP-to-part offset barely changes
+    held = np.flatnonzero((phase == PHASES.index("resume")) & (episode.frames["gripper_command"] > 0.5))
+    offset = part[held] - episode.frames["tcp"][held, :3]
+    assert np.ptp(offset, axis=0).max() < 0.01 and np.ptp(episode.frames["tcp"][held, 0]) > 0.05

@@ -1,6 +1,7 @@
 """The compact VLA: features, model, training on a tiny real recording, checkpoint, torch backend."""
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -239,3 +240,34 @@ def test_the_stop_probability_threshold_is_configurable_and_checked(trained):
     assert stops == [False, True]
     with pytest.raises(ConfigError, match="outside"):
         CompactPolicy(ck, stop_probability=1.0)
+
+
+def test_a_part_head_learns_where_the_part_is_from_the_recordings_ground_truth_only(trained):
+    tmp = trained[0]
+    data = tmp / "ds" / "planner_10hz"
+    episodes = [read_episode(p, images=False) for _, p in list_episodes(data)]
+    # the build carries the recording's ground truth, stop frames included, apart from the frames
+    assert all(e.truth["component_position"].shape == (len(e), 3) for e in episodes)
+    assert not any("component_position" in e.frames for e in episodes)
+    out = tmp / "planner_part.pt"
+    result = train("planner", [data], out, 10.0, ModelConfig(image_size=32, part_head=True),
+                   TrainConfig(steps=60, batch_size=16, log_every=10, threads=1, part_weight=1.0), progress=False)
+    rows = [json.loads(line) for line in Path(result["log"]).read_text().splitlines()]
+    assert all("part_m" in r for r in rows) and rows[-1]["part_m"] < rows[0]["part_m"]
+    # the head is a training target only: the run-time network (either engine) acts as without it
+    ck = Checkpoint.load(out)
+    assert ck.model_config.part_head and "part.weight" in ck.state_dict
+    ep = read_episode(list_episodes(data)[0][1])
+    images = view_images({c: ep.images[c][0] for c in ep.images}, ck.model_config.cameras, (), 32)
+    by_engine = [CompactPolicy(ck, engine=e).act(images, ep.frames["tcp"][0], float(ep.frames["gripper_width"][0]))
+                 for e in ("torch", "onnxruntime")]
+    np.testing.assert_allclose(by_engine[0], by_engine[1], atol=1e-4)
+    # a recording without ground truth (a real cell's) trains the actions alone
+    no_truth = tmp / "no_truth"
+    shutil.copytree(data, no_truth)
+    for _, path in list_episodes(no_truth):
+        (path / "truth.npz").unlink()
+    again = train("planner", [no_truth], tmp / "planner_part_real.pt", 10.0, ModelConfig(image_size=32, part_head=True),
+                  TrainConfig(steps=10, batch_size=16, log_every=5, threads=1), progress=False)
+    rows = [json.loads(line) for line in Path(again["log"]).read_text().splitlines()]
+    assert rows and not any("part_m" in r for r in rows)

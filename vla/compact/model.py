@@ -7,6 +7,10 @@ yaw). The instruction is a bag of hashed words. With
 the proprioception they feed an MLP that outputs an action chunk (steps x [dx dy dz drx dry drz
 gripper], normalised) and one stop logit per step: the stop token lives in the gripper dimension of
 the decoded action (gripper = 255 where the stop probability passes one half), as in the paper.
+
+With ``part_head`` the trunk also predicts where the part is relative to the TCP: a training-time
+auxiliary target from the simulation's ground truth (the loss makes the features locate the part in the
+images; ``forward`` and the exported network never compute it, and nothing feeds it back as an input).
 """
 
 from __future__ import annotations
@@ -41,6 +45,11 @@ class ModelConfig(Frozen):
     hidden: int = 256
     chunk_steps: int = 4
     action_dim: int = 7
+    part_head: bool = False
+
+
+# The part head's output unit (m): offsets of a few decimetres come out near 1.
+PART_SCALE_M = 0.1
 
 
 def _coords(size: int) -> torch.Tensor:
@@ -90,16 +99,22 @@ class CompactVLA(nn.Module):
         )
         self.actions = nn.Linear(config.hidden, config.chunk_steps * config.action_dim)
         self.stop = nn.Linear(config.hidden, config.chunk_steps)
+        self.part = nn.Linear(config.hidden, 3) if config.part_head else None
+
+    def hidden(self, images: torch.Tensor, state: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        """images (B, views, 3, H, W) float [0, 1] (the cameras, then the crops); state (B, STATE_DIM)
+        normalised; text (B, L) ids. Returns the trunk's output (B, hidden)."""
+        feats = [enc(images[:, i]) for i, enc in enumerate(self.encoders)]
+        return self.trunk(torch.cat(feats + [self.text(text), state], dim=1))
+
+    def heads(self, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Normalised actions (B, steps, action_dim) and stop logits (B, steps)."""
+        c = self.config
+        return self.actions(h).view(-1, c.chunk_steps, c.action_dim), self.stop(h)
 
     def forward(self, images: torch.Tensor, state: torch.Tensor,
                 text: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """images (B, views, 3, H, W) float [0, 1] (the cameras, then the crops); state (B, STATE_DIM)
-        normalised; text (B, L) ids. Returns normalised actions (B, steps, action_dim) and stop logits
-        (B, steps)."""
-        feats = [enc(images[:, i]) for i, enc in enumerate(self.encoders)]
-        h = self.trunk(torch.cat(feats + [self.text(text), state], dim=1))
-        c = self.config
-        return self.actions(h).view(-1, c.chunk_steps, c.action_dim), self.stop(h)
+        return self.heads(self.hidden(images, state, text))
 
 
 def parameter_count(model: nn.Module) -> int:

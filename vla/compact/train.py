@@ -1,5 +1,7 @@
 """Behaviour cloning of the compact VLA on a built dataset (``selfvla dataset build``): L1 on the
-normalised action chunk (motion steps only), binary cross-entropy on the per-step stop label."""
+normalised action chunk (motion steps only), binary cross-entropy on the per-step stop label; with a
+part head (``ModelConfig.part_head``), an auxiliary L1 on where the part is relative to the TCP, on the
+frames whose recording has the simulation's ground truth (``truth.npz``)."""
 
 from __future__ import annotations
 
@@ -22,7 +24,7 @@ from vla.data.errors import DataError
 
 from .checkpoint import Checkpoint, Normalization
 from .features import state_features, token_batch, view_images
-from .model import CompactVLA, ModelConfig, parameter_count
+from .model import PART_SCALE_M, CompactVLA, ModelConfig, parameter_count
 
 ROLES = ("planner", "corrector", "e2e")
 
@@ -35,6 +37,7 @@ class TrainConfig(Frozen):
     stop_weight: float = 1.0
     # Weight of the (rare: ~3 per episode) stop frames in the stop loss, so the stop fires at the goal.
     stop_pos_weight: float = 3.0
+    part_weight: float = 1.0
     validation_share: float = 0.05
     seed: int = 0
     threads: int = 2
@@ -44,7 +47,8 @@ class TrainConfig(Frozen):
 @dataclass
 class Samples:
     """Every frame of a dataset as arrays: images (N, views, S, S, 3) uint8, state (N, STATE_DIM),
-    chunk actions (N, steps, 7) and stop labels (N, steps), token ids (N, L), episode of each frame."""
+    chunk actions (N, steps, 7) and stop labels (N, steps), token ids (N, L), episode of each frame;
+    the part's base-frame offset from the TCP (N, 3) m, NaN where the recording has no ground truth."""
 
     images: np.ndarray
     state: np.ndarray
@@ -54,6 +58,7 @@ class Samples:
     episode: np.ndarray
     fps: float
     tasks: list[str]
+    part_offset: np.ndarray
 
     def __len__(self) -> int:
         return len(self.state)
@@ -77,7 +82,8 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
     if not {*model.cameras, *(c.camera for c in model.crops)} <= set(CAMERAS):
         raise DataError(f"cameras {model.cameras} (crops {[c.camera for c in model.crops]}) "
                         f"not in the recordings' {CAMERAS}")
-    parts: dict[str, list] = {k: [] for k in ("images", "state", "actions", "stop", "instruction", "episode")}
+    parts: dict[str, list] = {k: [] for k in ("images", "state", "actions", "stop", "instruction", "episode",
+                                              "part_offset")}
     fps, tasks = set(), set()
     for index, (_, path) in enumerate(tqdm(found, desc="load", unit="ep", disable=not progress)):
         ep = read_episode(path)
@@ -93,11 +99,14 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
         parts["stop"].append(stop)
         parts["instruction"] += [ep.meta["instruction"]] * len(ep)
         parts["episode"].append(np.full(len(ep), index))
+        part = ep.truth.get("component_position")
+        parts["part_offset"].append((part - f["tcp"][:, :3]).astype(np.float32) if part is not None
+                                    else np.full((len(ep), 3), np.nan, np.float32))
     if len(fps) != 1:
         raise DataError(f"datasets at different rates {sorted(fps)}: train one rate at a time")
     return Samples(np.concatenate(parts["images"]), np.concatenate(parts["state"]), np.concatenate(parts["actions"]),
                    np.concatenate(parts["stop"]), token_batch(parts["instruction"], model.text_buckets),
-                   np.concatenate(parts["episode"]), fps.pop(), sorted(tasks))
+                   np.concatenate(parts["episode"]), fps.pop(), sorted(tasks), np.concatenate(parts["part_offset"]))
 
 
 def normalization(samples: Samples, index: np.ndarray) -> Normalization:
@@ -135,34 +144,44 @@ class _Batches:
         s = self.s
         images = torch.from_numpy(s.images[idx]).permute(0, 1, 4, 2, 3).float() / 255.0
         return (images, torch.from_numpy(self.state[idx]), torch.from_numpy(s.text[idx]),
-                torch.from_numpy(self.actions[idx]), torch.from_numpy(s.stop[idx]))
+                torch.from_numpy(self.actions[idx]), torch.from_numpy(s.stop[idx]),
+                torch.from_numpy(s.part_offset[idx] / PART_SCALE_M))
 
 
-def losses(model: CompactVLA, batch, stop_weight: float, stop_pos_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
-    images, state, text, target, stop = batch
-    actions, logits = model(images, state, text)
+def losses(model: CompactVLA, batch, stop_weight: float, stop_pos_weight: float = 1.0,
+           part_weight: float = 1.0) -> tuple[torch.Tensor, dict]:
+    images, state, text, target, stop, part = batch
+    h = model.hidden(images, state, text)
+    actions, logits = model.heads(h)
     motion = (~stop).unsqueeze(-1).float()
     l1 = ((actions - target).abs() * motion).sum() / (motion.sum() * actions.shape[-1]).clamp(min=1.0)
     bce = nn.functional.binary_cross_entropy_with_logits(logits, stop.float(),
                                                          pos_weight=torch.tensor(stop_pos_weight))
     accuracy = ((logits > 0) == stop).float().mean().item()
-    return l1 + stop_weight * bce, {"l1": l1.item(), "bce": bce.item(), "stop_accuracy": accuracy}
+    loss = l1 + stop_weight * bce
+    parts = {"l1": l1.item(), "bce": bce.item(), "stop_accuracy": accuracy}
+    known = ~torch.isnan(part[:, 0])
+    if model.part is not None and bool(known.any()):
+        part_l1 = (model.part(h[known]) - part[known]).abs().mean()
+        loss = loss + part_weight * part_l1
+        parts["part_m"] = part_l1.item() * PART_SCALE_M  # mean absolute error per axis
+    return loss, parts
 
 
 @torch.no_grad()
 def evaluate(model: CompactVLA, batches: _Batches, index: np.ndarray, config: TrainConfig) -> dict:
     model.eval()
-    tot = {"l1": 0.0, "bce": 0.0, "stop_accuracy": 0.0}
-    n = 0
+    tot: dict[str, float] = {}
+    n: dict[str, int] = {}
     for start in range(0, len(index), 256):
         idx = index[start: start + 256]
         batch = batches.get(idx)
         _, parts = losses(model, batch, config.stop_weight)
         for k, v in parts.items():
-            tot[k] += v * len(idx)
-        n += len(idx)
+            tot[k] = tot.get(k, 0.0) + v * len(idx)
+            n[k] = n.get(k, 0) + len(idx)
     model.train()
-    return {k: round(v / max(n, 1), 5) for k, v in tot.items()}
+    return {k: round(v / n[k], 5) for k, v in tot.items()}
 
 
 def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: ModelConfig = ModelConfig(),
@@ -200,7 +219,7 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
                                          disable=not progress) as bar:
         for step in bar:
             batch = batches.get(rng.choice(train_idx, config.batch_size))
-            loss, parts = losses(model, batch, config.stop_weight, config.stop_pos_weight)
+            loss, parts = losses(model, batch, config.stop_weight, config.stop_pos_weight, config.part_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 1.0)
