@@ -82,18 +82,24 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
     if not {*model.cameras, *(c.camera for c in model.crops)} <= set(CAMERAS):
         raise DataError(f"cameras {model.cameras} (crops {[c.camera for c in model.crops]}) "
                         f"not in the recordings' {CAMERAS}")
-    parts: dict[str, list] = {k: [] for k in ("images", "state", "actions", "stop", "instruction", "episode",
-                                              "part_offset")}
+    parts: dict[str, list] = {k: [] for k in ("state", "actions", "stop", "instruction", "episode", "part_offset")}
+    # One array for every frame's views, filled in place: a list of per-episode arrays concatenated at
+    # the end needs twice the memory (a corrector dataset's 170k frames of three 96x96 views are 14 GB).
+    lengths = [len(read_episode(path, images=False)) for _, path in found]
+    views = len(model.cameras) + len(model.crops)
+    images = np.empty((sum(lengths), views, model.image_size, model.image_size, 3), np.uint8)
     fps, tasks = set(), set()
+    at = 0
     for index, (_, path) in enumerate(tqdm(found, desc="load", unit="ep", disable=not progress)):
         ep = read_episode(path)
         f = ep.frames
         fps.add(float(ep.meta["fps"]))
         tasks.add(ep.meta.get("task", "?"))
-        imgs = np.stack([view_images({cam: ep.images[cam][i] for cam in ep.images}, model.cameras, model.crops,
-                                     model.image_size) for i in range(len(ep))])
+        for i in range(len(ep)):
+            images[at + i] = view_images({cam: ep.images[cam][i] for cam in ep.images}, model.cameras, model.crops,
+                                         model.image_size)
+        at += len(ep)
         chunks, stop = chunk_targets(f["action"], model.chunk_steps)
-        parts["images"].append(imgs)
         parts["state"].append(state_features(f["tcp"], f["gripper_width"]))
         parts["actions"].append(chunks.astype(np.float32))
         parts["stop"].append(stop)
@@ -104,7 +110,7 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
                                     else np.full((len(ep), 3), np.nan, np.float32))
     if len(fps) != 1:
         raise DataError(f"datasets at different rates {sorted(fps)}: train one rate at a time")
-    return Samples(np.concatenate(parts["images"]), np.concatenate(parts["state"]), np.concatenate(parts["actions"]),
+    return Samples(images, np.concatenate(parts["state"]), np.concatenate(parts["actions"]),
                    np.concatenate(parts["stop"]), token_batch(parts["instruction"], model.text_buckets),
                    np.concatenate(parts["episode"]), fps.pop(), sorted(tasks), np.concatenate(parts["part_offset"]))
 
