@@ -19,7 +19,7 @@ from tqdm import tqdm
 
 from schemas.messages import STOP_TOKEN
 from services.common.config import Frozen
-from vla.data.episode import CAMERAS, list_episodes, read_episode
+from vla.data.episode import CAMERAS, list_episodes, read_episode, read_images
 from vla.data.errors import DataError
 
 from .checkpoint import Checkpoint, Normalization
@@ -83,22 +83,12 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
         raise DataError(f"cameras {model.cameras} (crops {[c.camera for c in model.crops]}) "
                         f"not in the recordings' {CAMERAS}")
     parts: dict[str, list] = {k: [] for k in ("state", "actions", "stop", "instruction", "episode", "part_offset")}
-    # One array for every frame's views, filled in place: a list of per-episode arrays concatenated at
-    # the end needs twice the memory (a corrector dataset's 170k frames of three 96x96 views are 14 GB).
-    lengths = [len(read_episode(path, images=False)) for _, path in found]
-    views = len(model.cameras) + len(model.crops)
-    images = np.empty((sum(lengths), views, model.image_size, model.image_size, 3), np.uint8)
     fps, tasks = set(), set()
-    at = 0
-    for index, (_, path) in enumerate(tqdm(found, desc="load", unit="ep", disable=not progress)):
-        ep = read_episode(path)
+    for index, (_, path) in enumerate(found):
+        ep = read_episode(path, images=False)
         f = ep.frames
         fps.add(float(ep.meta["fps"]))
         tasks.add(ep.meta.get("task", "?"))
-        for i in range(len(ep)):
-            images[at + i] = view_images({cam: ep.images[cam][i] for cam in ep.images}, model.cameras, model.crops,
-                                         model.image_size)
-        at += len(ep)
         chunks, stop = chunk_targets(f["action"], model.chunk_steps)
         parts["state"].append(state_features(f["tcp"], f["gripper_width"]))
         parts["actions"].append(chunks.astype(np.float32))
@@ -110,9 +100,22 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
                                     else np.full((len(ep), 3), np.nan, np.float32))
     if len(fps) != 1:
         raise DataError(f"datasets at different rates {sorted(fps)}: train one rate at a time")
+    # One array for every frame's views, filled in place: a list of per-episode arrays concatenated at
+    # the end needs twice the memory (a corrector dataset's 170k frames of three 96x96 views are 14 GB).
+    episode = np.concatenate(parts["episode"])
+    images = np.empty((len(episode), len(model.cameras) + len(model.crops), model.image_size, model.image_size, 3),
+                      np.uint8)
+    at = 0
+    for (_, path), n in tqdm(list(zip(found, map(len, parts["episode"]), strict=True)), desc="load", unit="ep",
+                             disable=not progress):
+        jpegs = read_images(path)
+        for i in range(n):
+            images[at + i] = view_images({cam: frames[i] for cam, frames in jpegs.items()}, model.cameras,
+                                         model.crops, model.image_size)
+        at += n
     return Samples(images, np.concatenate(parts["state"]), np.concatenate(parts["actions"]),
                    np.concatenate(parts["stop"]), token_batch(parts["instruction"], model.text_buckets),
-                   np.concatenate(parts["episode"]), fps.pop(), sorted(tasks), np.concatenate(parts["part_offset"]))
+                   episode, fps.pop(), sorted(tasks), np.concatenate(parts["part_offset"]))
 
 
 def normalization(samples: Samples, index: np.ndarray) -> Normalization:

@@ -136,15 +136,22 @@ def read_episode(path: Path, images: bool = True, bus: bool = False) -> Episode:
         if (path / "truth.npz").exists():
             with np.load(path / "truth.npz") as f:
                 truth = {k: f[k] for k in f.files}
-        imgs: dict[str, list[bytes]] = {}
-        if images:
-            with np.load(path / "images.npz") as f:
-                for cam in sorted({k.rsplit("_", 1)[0] for k in f.files}):
-                    off, flat = f[f"{cam}_offsets"], f[f"{cam}_jpeg"].tobytes()
-                    imgs[cam] = [flat[a:b] for a, b in zip(off[:-1], off[1:], strict=False)]
     except (OSError, KeyError, ValueError) as exc:
         raise DataError(f"{path}: cannot read episode: {exc}") from None
-    return Episode(frames, imgs, meta, privileged, messages, truth)
+    return Episode(frames, read_images(path) if images else {}, meta, privileged, messages, truth)
+
+
+def read_images(path: Path) -> dict[str, list[bytes]]:
+    """An episode's JPEG images, camera -> one per frame (without reading the rest of it again)."""
+    try:
+        imgs: dict[str, list[bytes]] = {}
+        with np.load(Path(path) / "images.npz") as f:
+            for cam in sorted({k.rsplit("_", 1)[0] for k in f.files}):
+                off, flat = f[f"{cam}_offsets"], f[f"{cam}_jpeg"].tobytes()
+                imgs[cam] = [flat[a:b] for a, b in zip(off[:-1], off[1:], strict=False)]
+    except (OSError, KeyError, ValueError) as exc:
+        raise DataError(f"{path}: cannot read episode images: {exc}") from None
+    return imgs
 
 
 def remove_stale_temporaries(root: Path) -> None:
