@@ -6,7 +6,7 @@ import numpy as np
 from schemas import codec
 from schemas.examples import HOME_POSE, all_examples
 from schemas.messages import EpisodeReport, GroundTruth, Mode, ModeAnnouncement
-from vla.data.recorder import BusMessage, _truth_frames
+from vla.data.recorder import BusMessage, _episode_truths, _truth_frames
 
 
 def _message(key: str, message) -> BusMessage:
@@ -34,7 +34,8 @@ def test_the_parts_position_is_interpolated_between_samples_of_its_own_episode_o
         _truth(0.05, 2.0),  # after the report: the next episode's restarted clock
     ]
     announcements = {7: messages[1].message}
-    part = _truth_frames(messages, announcements, np.array([0.0, 0.05, 0.2, 0.5]))["component_position"]
+    part = _truth_frames(_episode_truths(messages, announcements), np.array([0.0, 0.05, 0.2, 0.5]))
+    part = part["component_position"]
     np.testing.assert_allclose(part[:, 0], [0.1, 0.15, 0.3, 0.4])  # held at the last sample past the end
     np.testing.assert_allclose(part[:, 1:], np.tile(HOME_POSE[1:3], (4, 1)))
-    assert _truth_frames(messages[1:2], announcements, np.array([0.0])) == {}  # a real cell: no truth
+    assert _truth_frames(_episode_truths(messages[1:2], announcements), np.array([0.0])) == {}  # a real cell

@@ -140,8 +140,9 @@ def assemble_episode(messages: list[BusMessage], episode_id: str, meta: dict | N
     bus = [(m.key, m.payload) for m in messages if not isinstance(m.message, (Observation, GroundTruth))
            and _belongs(m.message, episode_id, announcements)]
     t_end = report.timeline[-1].t_start if report.timeline else float("inf")
-    return Episode(frames, images, out_meta, _privileged(messages, announcements, t_end), bus,
-                   _truth_frames(messages, announcements, frames["t"]))
+    truths = _episode_truths(messages, announcements)
+    return Episode(frames, images, out_meta, _privileged(messages, announcements, truths, t_end), bus,
+                   _truth_frames(truths, frames["t"]))
 
 
 def _announcements(messages: list[BusMessage], episode_id: str) -> dict[int, ModeAnnouncement]:
@@ -263,11 +264,10 @@ def _episode_truths(messages: list[BusMessage], announcements: dict[int, ModeAnn
     return [m.message for m in messages[first:last] if isinstance(m.message, GroundTruth)]
 
 
-def _truth_frames(messages: list[BusMessage], announcements: dict[int, ModeAnnouncement],
-                  t: np.ndarray) -> dict[str, np.ndarray]:
-    """The part's position at each frame's time, interpolated between the ground-truth samples (10 Hz:
-    a part sliding after a push moves centimetres between two), held at the ends."""
-    truths = sorted(_episode_truths(messages, announcements), key=lambda g: g.t)
+def _truth_frames(truths: list[GroundTruth], t: np.ndarray) -> dict[str, np.ndarray]:
+    """The part's position at each frame's time, interpolated between the episode's ground-truth samples
+    (10 Hz: a part sliding after a push moves centimetres between two), held at the ends."""
+    truths = sorted(truths, key=lambda g: g.t)
     if not truths:
         return {}
     ts = np.array([g.t for g in truths])
@@ -275,10 +275,11 @@ def _truth_frames(messages: list[BusMessage], announcements: dict[int, ModeAnnou
     return {"component_position": np.column_stack([np.interp(t, ts, xyz[:, i]) for i in range(3)])}
 
 
-def _privileged(messages: list[BusMessage], announcements: dict[int, ModeAnnouncement], t_end: float) -> dict:
+def _privileged(messages: list[BusMessage], announcements: dict[int, ModeAnnouncement],
+                episode_truths: list[GroundTruth], t_end: float) -> dict:
     """Curation labels from the simulation's ground truth (absent on a real cell): at each corrector
     stop token of the episode, whether the part was held; at the end, the truth flags."""
-    truths = [g for g in _episode_truths(messages, announcements) if g.t <= t_end + 1e-9]
+    truths = [g for g in episode_truths if g.t <= t_end + 1e-9]
     if not truths:
         return {}
     held = []
