@@ -138,7 +138,7 @@ class KeySpec:
 _ALL = SERVICES
 KEY_TABLE: tuple[KeySpec, ...] = (
     # robot bridge
-    KeySpec("robot_state", "put", "RobotState", ("robot_bridge",), ("skills", "supervisor"),
+    KeySpec("robot_state", "put", "RobotState", ("robot_bridge",), ("skills", "supervisor", TOOLS),
             "joints, TCP pose, gripper width and command, object flag, motion state, epoch; 100 Hz; the "
             "skill engine follows it only while it holds the arm"),
     KeySpec("robot_obs", "put", "Observation", ("robot_bridge",), ("planner", "corrector", TOOLS),

@@ -17,24 +17,22 @@ and measure only what reaches a tool on the bus. They print numbers; they are no
   cell: as an evaluation runs it (this tool does not subscribe; the observations are counted from the
   bridge's ``obs_seq`` in its status before and after), and ``with_camera_subscriber``, with this tool
   on ``robot/obs`` for the whole episode like a recorder (observations counted as they arrive).
-* :func:`drop_latency`: episodes with ``{"knock_out": "placement"}`` (the bridge knocks the part out of
-  the fingers in the transport to the tray), RAM and CPU in turn, each aborted once its drop event is in.
-  The knock-out itself is not on the bus; what is: the drop event (``robot/events/drop``, stamped with
-  the robot time of the monitor tick that fired) and the ground truth (``sim/truth``: component pose,
-  ``component_held``). For these episodes the truth is published every physics step
-  (``robot_bridge.truth_hz`` set to the physics rate; at its default 10 Hz it could not time a latency
-  of a few monitor periods). ``knock_out_to_event_ms``, on the robot clock: from the knock-out to the
-  drop event's ``t``. The knock-out, from the truth: the first physics step of the last stretch of
-  steps (within ``SEARCH_S`` before the event, no gap over ``QUIET_S``) at which the component's
-  acceleration (second difference of its per-step position) exceeds ``KNOCK_OUT_ACCEL``, the part still
-  held at that first step. A held part moves with the TCP (at most the path's 2 m/s^2 in the
-  transport; the bridge caps any command at 3 m/s^2), while the knock-out's poke accelerates it at
-  50-250 m/s^2 from the step after the one the bridge issued it in, so the step found is the knock-out's
-  to within one physics step (2 ms). ``contact_lost_to_event_ms``: from the first step after it at
-  which the pads no longer both touch the part (``component_held`` false) to the event: the part of the
-  latency that is the monitor's, where the rest is the part sliding out between the pads. Each event
-  lists its ``reason`` and the highest acceleration of the held part before the knock-out (the margin
-  to the threshold).
+* :func:`drop_latency`: episodes with a failure of the carry drawn from each trial's seed as the
+  evaluation draws it (``selfvla eval --knock-out --knock-out-phase any``: pushes of drawn direction,
+  speed and force in the lift, transport or descent, slips in the lift), RAM and CPU on the same held-out
+  trials, each aborted once its drop event is in. A failure that loses nothing ends the episode with no
+  event (counted). What is on the bus: the drop event (``robot/events/drop``, stamped with the robot
+  time of the monitor tick that fired) and the ground truth (``sim/truth``), published for these
+  episodes every control period (``robot_bridge.truth_hz`` set to the control rate; at its default
+  10 Hz it could not time a latency of a few monitor periods). From the truth's flags:
+  ``component_perturbed`` (the failure's first step) and ``component_touched`` (a pad still touches
+  the part). Two latencies on the robot clock: ``failure_to_event_ms``, from the failure to the event,
+  which includes the part's own time in the fingers (a push that wedges the pads open, a part rattling
+  between them, a slow slip); and ``part_out_to_event_ms``, from the first step at which no pad touches
+  the part any more (the last such stretch before the event) to the event: the monitor's latency, the
+  fingers' closing on the emptied grip and the 50 Hz tick. No reading a 2F-85 gives can show a lost part
+  earlier: while a pad touches it, the fingers cannot close. An event that came while a pad still
+  touched the part (the fingers already closing past it) is counted as ``before_part_out``.
 
   ``monitor_period_ms``: wall-clock period of the monitor's checks while armed in ``realtime``
   pacing, from one RAM knock-out episode, as the bridge times them (its status).
@@ -60,20 +58,21 @@ from schemas.messages import (
     EpisodeReport,
     GroundTruth,
     Observation,
+    RobotState,
     ServiceStatus,
     StatusQuery,
 )
 from selfvla.bus_client import query, tool_session
 from selfvla.ctl import start_episode, wait_for_report
+from selfvla.evaluate import trial_seeds
 from selfvla.local_cell import LocalCell, local_cell
 from selfvla.procman import scratch_cell
 from services.common.config import CellConfig, load_config
+from services.robot_bridge.drop_monitor import DropMonitor, DropMonitorConfig
 from services.robot_bridge.service import BridgeConfig
 
-KNOCK_OUT_ACCEL = 20.0  # m/s^2: the component accelerating harder than this has been knocked out
-SEARCH_S = 1.0  # the knock-out is looked for this far back from the drop event (robot time)
-QUIET_S = 0.02  # hard steps closer than this belong to one knock-out (the poke eases for a step or two)
 EPISODE_TIMEOUT_S = 900.0  # wall seconds an episode (or a knock-out) may take
+DROP_SEED = 12  # the drawn failures' trials: those of ``selfvla bench corrector --seed 12``
 KNOCK_OUT = {"knock_out": "placement"}
 
 
@@ -204,37 +203,62 @@ def _obs_seq(running: _Running) -> int:
 # --- drop monitor --------------------------------------------------------------------------------
 
 
-def drop_latency(trials: int = 8) -> dict:
-    """Knock-out -> drop event on the robot clock over ``trials`` knock-out episodes (RAM and CPU in
-    turn), and the monitor's wall-clock period (see the module doc)."""
-    dt = bench_cell("fast").section("robot_bridge", BridgeConfig).core.dt
-    config = bench_cell("fast", truth_hz=1.0 / dt)
-    latencies, after_contact_lost, events = [], [], []
-    with _cell(config, {"truth": "sim_truth", "drop": "event_drop"}) as (running, tap):
-        for trial in tqdm(range(trials), desc="drop latency", unit="episode", leave=False):
-            task = ("ram", "cpu")[trial % 2]
+def drop_latency(trials: int = 20, seed: int = DROP_SEED) -> dict:
+    """Drawn failure -> drop event on the robot clock over ``trials`` held-out episodes per task, and the
+    monitor's wall-clock period (see the module doc)."""
+    core = bench_cell("fast").section("robot_bridge", BridgeConfig).core
+    config = bench_cell("fast", truth_hz=1.0 / core.dt, core={"state_hz": 1.0 / core.dt})
+    runs = [(task, s) for task in ("ram", "cpu") for s in trial_seeds(seed, trials)]
+    events = []
+    keys = {"truth": "sim_truth", "state": "robot_state", "drop": "event_drop", "report": "supervisor_status"}
+    with _cell(config, keys) as (running, tap):
+        for task, trial_seed in tqdm(runs, desc="drop latency", unit="episode", leave=False):
             tap.clear()
-            drop = _knocked_out(running, tap, task, trial)
-            if drop is None:
-                events.append({"task": task, "seed": trial, "drop": None})
+            drop = _failed_carry(running, tap, task, trial_seed)
+            row = {"task": task, "seed": trial_seed}
+            if isinstance(drop, EpisodeReport):
+                events.append({**row, "drop": None, "final_success": drop.final_success, "category": drop.category})
                 continue
             truths = [codec.decode(b, GroundTruth) for _, b in tap.of("truth")]
-            knock_out, contact_lost, held_accel = knock_out_times(truths, drop)
-            latency = None if knock_out is None else _r((drop.t - knock_out) * 1e3)
-            after_contact = None if contact_lost is None else _r((drop.t - contact_lost) * 1e3)
-            if latency is not None:
-                latencies.append(latency)
-            if after_contact is not None:
-                after_contact_lost.append(after_contact)
-            events.append({"task": task, "seed": trial, "reason": drop.reason, "knock_out_to_event_ms": latency,
-                           "contact_lost_to_event_ms": after_contact, "held_accel_max": held_accel})
-    return {"trials": trials, "knock_out_accel": KNOCK_OUT_ACCEL, "knock_out_to_event_ms": _stats(latencies),
-            "contact_lost_to_event_ms": _stats(after_contact_lost),
+            failed_at, part_out = drop_times(truths, drop)
+            states = [codec.decode(b, RobotState) for _, b in tap.of("state")]
+            shown = None if failed_at is None else echo_shows_drop(states, drop, failed_at, core.drop_monitor())
+            events.append({**row, "drop": drop.reason, "failure_to_event_ms": _ms(drop.t, failed_at),
+                           "part_out_to_event_ms": _ms(drop.t, part_out), "echo_to_event_ms": _ms(drop.t, shown)})
+    dropped = [e for e in events if e["drop"]]
+    return {"trials": len(runs), "seed": seed, "knock_out": "any", "drops": len(dropped),
+            "no_drop": {"final_success": sum(1 for e in events if e["drop"] is None and e["final_success"]),
+                        "not_final_success": sum(1 for e in events if e["drop"] is None and not e["final_success"])},
+            "part_out_to_event_ms": _stats([e["part_out_to_event_ms"] for e in dropped
+                                            if e["part_out_to_event_ms"] is not None]),
+            "before_part_out": sum(1 for e in dropped if e["part_out_to_event_ms"] is None),
+            "failure_to_event_ms": _stats([e["failure_to_event_ms"] for e in dropped
+                                           if e["failure_to_event_ms"] is not None]),
+            "echo_to_event_ms": _stats([e["echo_to_event_ms"] for e in dropped if e["echo_to_event_ms"] is not None]),
+            "bound_ms": _r((core.drop_monitor().period + core.dt) * 1e3),
             "events": events, "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
 
 
+def _failed_carry(running: LocalCell, tap: _Tap, task: str, seed: int) -> DropEvent | EpisodeReport:
+    """Run an episode with a drawn failure of the carry up to its drop event, then abort it (the recovery
+    is not measured); its report when it ended without one."""
+    episode_id, _ = _start(running, task, seed, {"knock_out": "any", "split": "test"})
+    deadline = time.monotonic() + EPISODE_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if tap.first("drop", 0.25) is not None:
+            drop = codec.decode(tap.of("drop")[0][1], DropEvent)
+            query(running.session, running.cell.keys.supervisor_ctl, ControlRequest(command="abort"), ControlReply, 5.0)
+            wait_for_report(running.session, running.cell, episode_id, 120.0)
+            return drop
+        for _, payload in tap.of("report"):
+            report = codec.decode(payload, EpisodeReport)
+            if report.episode_id == episode_id:
+                return report
+    raise RuntimeError(f"episode {episode_id} neither dropped its part nor reported in {EPISODE_TIMEOUT_S:.0f} s")
+
+
 def _knocked_out(running: LocalCell, tap: _Tap, task: str, seed: int) -> DropEvent | None:
-    """Run a knock-out episode up to its drop event, then abort it (the recovery is not measured)."""
+    """Run an episode with the fixed knock-out of the transport up to its drop event, then abort it."""
     episode_id, _ = _start(running, task, seed, KNOCK_OUT)
     found = tap.first("drop", EPISODE_TIMEOUT_S)
     query(running.session, running.cell.keys.supervisor_ctl, ControlRequest(command="abort"), ControlReply, 5.0)
@@ -253,30 +277,36 @@ def _since_reset(messages: list) -> list:
     return messages[start:]
 
 
-def knock_out_times(truths: list[GroundTruth], drop: DropEvent) -> tuple[float | None, float | None, float | None]:
-    """Robot times of the knock-out before ``drop`` and of the pads' last contact with the part after it
-    (the first truth step with ``component_held`` false; None if not found), and the held part's highest
-    acceleration (m/s^2) in the search window before the knock-out (all of the window if none was found)."""
-    truths = [m for m in _since_reset(truths) if drop.t - SEARCH_S <= m.t <= drop.t + 1e-9]
-    if len(truths) < 3:
-        return None, None, None
-    t = np.array([m.t for m in truths])
-    position = np.array([m.component_pose[:3] for m in truths])
-    held = np.array([m.flags.get("component_held", False) for m in truths])
-    # acceleration at each inner step, from its neighbours (one physics step apart: truth every step)
-    accel = np.linalg.norm(position[2:] - 2 * position[1:-1] + position[:-2], axis=1) / np.diff(t[:-1]) / np.diff(t[1:])
-    held = held[1:-1]
-    hard = np.flatnonzero(accel > KNOCK_OUT_ACCEL)
-    k = int(hard[-1]) if hard.size else len(accel)
-    for i in reversed(hard[:-1]):  # back through the last stretch of hard steps (the poke may ease briefly)
-        if t[k + 1] - t[i + 1] > QUIET_S:
-            break
-        k = int(i)
-    before = accel[:k][held[:k]]
-    found = hard.size > 0 and bool(held[k])
-    lost = np.flatnonzero(~held[k:])
-    contact_lost = float(t[k + 1 + lost[0]]) if found and lost.size else None
-    return (float(t[k + 1]) if found else None), contact_lost, (_r(before.max()) if before.size else None)
+def drop_times(truths: list[GroundTruth], drop: DropEvent) -> tuple[float | None, float | None]:
+    """Robot times of the failure before ``drop`` (the first truth step with ``component_perturbed``) and
+    of the part leaving the fingers (the first step of the last stretch without ``component_touched``
+    up to the event); None where not found, and for the part when a pad still touched it at the event."""
+    truths = [m for m in _since_reset(truths) if m.t <= drop.t + 1e-9]
+    failed = [m.t for m in truths if m.flags.get("component_perturbed", False)]
+    if not failed:
+        return None, None
+    after = [m for m in truths if m.t >= failed[0]]
+    touched = [i for i, m in enumerate(after) if m.flags.get("component_touched", True)]
+    last = touched[-1] if touched else -1
+    part_out = after[last + 1].t if last + 1 < len(after) else None
+    return failed[0], part_out
+
+
+def echo_shows_drop(states: list[RobotState], drop: DropEvent, since: float,
+                    monitor: DropMonitorConfig) -> float | None:
+    """Robot time of the first state (one per control period) after ``since`` on whose gripper echo the
+    drop monitor's rule holds: the bridge's monitor itself, armed with the event's held width and ticked
+    at every state instead of its 50 Hz. None if none up to the event."""
+    replay = DropMonitor(monitor)
+    replay.arm(drop.width_at_arm)
+    for s in _since_reset(states):
+        if since <= s.t <= drop.t + 1e-9 and replay.update(s.t, s.gripper_width, s.object_detected) is not None:
+            return s.t
+    return None
+
+
+def _ms(t: float, since: float | None) -> float | None:
+    return None if since is None else _r((t - since) * 1e3)
 
 
 def _monitor_period() -> dict:

@@ -93,6 +93,10 @@ class CoreConfig(Frozen):
     # an immediate stop, and the robot's fault latched (s): at 0.25 m/s and 1 m/s^2 a stop takes 0.25 s.
     controller_stop_timeout_s: float = 2.0
 
+    def drop_monitor(self) -> DropMonitorConfig:
+        return DropMonitorConfig(period=1.0 / self.drop_monitor_hz, width_threshold=self.drop_width_threshold_m,
+                                 empty_width=self.drop_empty_width_m)
+
 
 @dataclass
 class StepOutput:
@@ -133,9 +137,7 @@ class BridgeCore:
         self.limits = limits
         self.authority = ControlAuthority()
         self.executor = MotionExecutor(limits, config.dt)
-        self.monitor = DropMonitor(DropMonitorConfig(
-            period=1.0 / config.drop_monitor_hz, width_threshold=config.drop_width_threshold_m,
-            empty_width=config.drop_empty_width_m))
+        self.monitor = DropMonitor(config.drop_monitor())
         self.watchdog = CommandWatchdog(WatchdogConfig(config.watchdog_s))
         self._state_seq = self._drop_seq = self._progress_seq = 0
         self._step_count = 0

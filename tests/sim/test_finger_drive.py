@@ -55,14 +55,18 @@ def test_a_held_part_gets_the_full_force_and_its_loss_shows_in_the_echo_within_m
     assert cell.truth()["component_held"] and cell.gripper_echo.object_status == ObjectStatus.STOPPED_CLOSING
     # the RAM module is held 3.3 mm wide, the CPU 40 mm: both with the force limit, as the 2F-85 holds
     assert abs(cell.data.actuator_force[act]) == pytest.approx(cell.model.actuator_forcerange[act][1], rel=0.02)
+    assert cell.truth()["component_touched"] and not cell.truth()["component_perturbed"]
     cell.knock_out()
+    assert cell.truth()["component_perturbed"]
     last_contact = shown = None
     for _ in range(250):  # 0.5 s, physics step by physics step (the echo's own rate), the arm holding still
         cell.step(1)
         pads = cell._grasp_contacts()
         if pads.left or pads.right:
             last_contact = cell.time
+        assert cell.truth()["component_touched"] == (pads.left or pads.right)
         if shown is None and cell.gripper_echo.object_status != ObjectStatus.STOPPED_CLOSING:
             shown = cell.time
     assert not cell.truth()["component_held"] and last_contact is not None and shown is not None
+    assert not cell.truth()["component_touched"] and cell.truth()["component_perturbed"]
     assert shown <= last_contact + ECHO_SHOWS_LOSS_S, (shown, last_contact)

@@ -123,6 +123,7 @@ class SimCell:
         self._placement: Placement | None = None
         self._gripper_cmd = 0.0
         self._pushes: list[_Push] = []
+        self._perturbed = False  # a knock-out, push or slip since the reset (ground truth for benchmarks)
         self._pad_geoms = np.array(sorted(self._left_pads | self._right_pads))
         self._pad_friction = self.model.geom_friction[self._pad_geoms].copy()  # as built: a slip scales it
         self._pad_priority = self.model.geom_priority[self._pad_geoms].copy()
@@ -172,6 +173,7 @@ class SimCell:
         self._arm.set_state(self.data, self.home_q)
         self._arm.hold(self.home_q)
         self._pushes.clear()
+        self._perturbed = False
         self._restore_grip()
         self._free_grasp = None
         self._fail_next_grasp = False
@@ -299,7 +301,10 @@ class SimCell:
     # --- ground truth ----------------------------------------------------------------------------
 
     def truth(self) -> dict:
-        return self._task.truth(self.model, self.data, self._grasp_contacts())
+        pads = self._grasp_contacts()
+        return {**self._task.truth(self.model, self.data, pads),
+                "component_touched": pads.left or pads.right,  # by either pad: not yet out of the fingers
+                "component_perturbed": self._perturbed}
 
     def pregrasp_pose(self) -> np.ndarray:
         if self._placement is None:
@@ -478,6 +483,7 @@ class SimCell:
         body = self.model.body(self._task.component_body).id
         self._pushes.append(_Push(body=body, force=force * approach, until=self.time + duration,
                                   speed=self.config.knock_out_max_speed))
+        self._perturbed = True
 
     def push(self, direction_tool, speed_m_s: float, stroke_m: float, force_n: float) -> None:
         """A drawn push on the component: a pusher moving at ``speed_m_s`` relative to the TCP along
@@ -488,6 +494,7 @@ class SimCell:
         body = self.model.body(self._task.component_body).id
         self._pushes.append(_Push(body=body, force=force_n * d, until=self.time + stroke_m / speed_m_s,
                                   speed=speed_m_s, ends_out_of_fingers=False))
+        self._perturbed = True
 
     def loosen_grip(self, friction_scale: float) -> None:
         """A loss of grip: the sliding friction between the pads and the component scaled by
@@ -498,6 +505,7 @@ class SimCell:
         grip = max(float(m.geom_friction[part, 0].max(initial=0.0)), float(self._pad_friction[:, 0].max()))
         m.geom_friction[self._pad_geoms, 0] = friction_scale * grip
         m.geom_priority[self._pad_geoms] = self._pad_priority + _SLIP_PRIORITY
+        self._perturbed = True
 
     def _restore_grip(self) -> None:
         self.model.geom_friction[self._pad_geoms] = self._pad_friction
