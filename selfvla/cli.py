@@ -176,7 +176,8 @@ def _cmd_train(args) -> int:
 
     init = resolve_checkpoint(args.init) if args.init else None
     result = train(args.role, [Path(d) for d in args.data], Path(args.out), float(args.hz), model, config,
-                   command=shlex.join(["selfvla", *sys.argv[1:]]), init=init)
+                   command=shlex.join(["selfvla", *sys.argv[1:]]), init=init,
+                   part_views=[Path(d) for d in args.part_views] if args.part_views else None)
     print(json.dumps(result, indent=2))
     return 0
 
@@ -219,6 +220,13 @@ def _cmd_dataset_build(args) -> int:
     from vla.data.cli import build
 
     print(json.dumps(build(args.raw, args.out, args.hz, args.kinds), indent=2))
+    return 0
+
+
+def _cmd_dataset_part_views(args) -> int:
+    from vla.data.part_views import record_part_views
+
+    print(json.dumps(record_part_views(args.task, args.scenes, args.out, args.seed, args.poses), indent=2))
     return 0
 
 
@@ -278,6 +286,14 @@ def _add_data_commands(sub) -> None:
     b.add_argument("--kinds", nargs="+", choices=["planner", "corrector", "e2e"],
                    help="datasets to build (default all)")
     b.set_defaults(fn=_cmd_dataset_build)
+    pv = ds.add_parser("part-views", help="frames of the part lying where physics put it, the arm at drawn poses "
+                       "around it, for the part head (simulation ground truth, no actions)")
+    pv.add_argument("--task", choices=["cpu", "ram"], required=True)
+    pv.add_argument("--scenes", type=int, required=True, help="scenes 0..N-1, one episode each (existing ones kept)")
+    pv.add_argument("--poses", type=int, default=6, help="arm poses (frames) per scene")
+    pv.add_argument("--seed", type=int, default=0)
+    pv.add_argument("--out", required=True)
+    pv.set_defaults(fn=_cmd_dataset_part_views)
     e = ds.add_parser("export", help="export a built dataset to the LeRobot format, or to RLDS (OpenVLA/OFT)")
     e.add_argument("--data", required=True, help="a built dataset directory, e.g. OUT/planner_30hz")
     e.add_argument("--format", choices=["lerobot-v2.1", "lerobot-v3.0", "rlds"], required=True,
@@ -414,6 +430,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="weight of an auxiliary loss on where the part is relative to the TCP (a training "
                          "target from the recordings' simulation ground truth, truth.npz; never a policy input); "
                          "0: no part head")
+    tr.add_argument("--part-views", nargs="+", metavar="DIR",
+                    help="part views (selfvla dataset part-views): frames without actions the part head trains on, "
+                         "a batch of them beside each batch of the data (needs --part-weight > 0)")
     tr.add_argument("--threads", type=int, default=2)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--init", metavar="CHECKPOINT",

@@ -271,3 +271,28 @@ def test_a_part_head_learns_where_the_part_is_from_the_recordings_ground_truth_o
                   TrainConfig(steps=10, batch_size=16, log_every=5, threads=1), progress=False)
     rows = [json.loads(line) for line in Path(again["log"]).read_text().splitlines()]
     assert rows and not any("part_m" in r for r in rows)
+
+
+def test_part_views_train_the_part_head_alone_and_are_never_taken_for_demonstrations(trained, tmp_path):
+    from vla.data.part_views import record_part_views
+
+    views = tmp_path / "views"
+    summary = record_part_views("ram", 3, views, seed=5, poses=2, progress=False)
+    assert summary["written"] == 3 and summary["frames"] == 6
+    assert record_part_views("ram", 3, views, seed=5, poses=2, progress=False)["kept"] == 3  # resumable
+    episode = read_episode(list_episodes(views)[0][1])
+    assert np.isnan(episode.frames["action"]).all() and episode.truth["component_position"].shape == (2, 3)
+    with pytest.raises(DataError, match="part views carry no actions"):
+        train("corrector", [views], tmp_path / "bad.pt", 10.0, ModelConfig(image_size=32, part_head=True),
+              TrainConfig(steps=1), progress=False)
+    data = trained[0] / "ds" / "planner_10hz"
+    with pytest.raises(DataError, match="part head"):
+        train("planner", [data], tmp_path / "bad.pt", 10.0, ModelConfig(image_size=32), TrainConfig(steps=1),
+              progress=False, part_views=[views])
+    result = train("planner", [data], tmp_path / "views.pt", 10.0, ModelConfig(image_size=32, part_head=True),
+                   TrainConfig(steps=40, batch_size=16, part_views_batch=4, log_every=10, threads=1, part_weight=1.0,
+                               validation_share=0.3), progress=False, part_views=[views])
+    rows = [json.loads(line) for line in Path(result["log"]).read_text().splitlines()]
+    assert all("views_part_m" in r for r in rows) and rows[-1]["views_part_m"] < rows[0]["views_part_m"]
+    assert "views_part_m" in rows[-1]["val"]
+    assert Checkpoint.load(tmp_path / "views.pt").meta["part_view_frames"] == 6

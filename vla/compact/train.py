@@ -1,7 +1,8 @@
 """Behaviour cloning of the compact VLA on a built dataset (``selfvla dataset build``): L1 on the
 normalised action chunk (motion steps only), binary cross-entropy on the per-step stop label; with a
 part head (``ModelConfig.part_head``), an auxiliary L1 on where the part is relative to the TCP, on the
-frames whose recording has the simulation's ground truth (``truth.npz``)."""
+frames whose recording has the simulation's ground truth (``truth.npz``), and on part views
+(``selfvla dataset part-views``: frames of the part lying anywhere, no actions) drawn beside each batch."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from tqdm import tqdm
 
 from schemas.messages import STOP_TOKEN
 from services.common.config import Frozen
-from vla.data.episode import CAMERAS, list_episodes, read_episode, read_images
+from vla.data.episode import CAMERAS, PART_VIEWS_KIND, list_episodes, read_episode, read_images
 from vla.data.errors import DataError
 
 from .checkpoint import Checkpoint, Normalization
@@ -38,6 +39,7 @@ class TrainConfig(Frozen):
     # Weight of the (rare: ~3 per episode) stop frames in the stop loss, so the stop fires at the goal.
     stop_pos_weight: float = 3.0
     part_weight: float = 1.0
+    part_views_batch: int = 32  # part views beside each batch (with ``part_views`` data)
     validation_share: float = 0.05
     seed: int = 0
     threads: int = 2
@@ -86,6 +88,8 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
     fps, tasks = set(), set()
     for index, (_, path) in enumerate(found):
         ep = read_episode(path, images=False)
+        if ep.meta.get("kind") == PART_VIEWS_KIND:
+            raise DataError(f"{path}: part views carry no actions; give them with part_views (--part-views)")
         f = ep.frames
         fps.add(float(ep.meta["fps"]))
         tasks.add(ep.meta.get("task", "?"))
@@ -100,22 +104,55 @@ def load_samples(data_dirs: list[Path], model: ModelConfig, progress: bool = Tru
                                     else np.full((len(ep), 3), np.nan, np.float32))
     if len(fps) != 1:
         raise DataError(f"datasets at different rates {sorted(fps)}: train one rate at a time")
-    # One array for every frame's views, filled in place: a list of per-episode arrays concatenated at
-    # the end needs twice the memory (a corrector dataset's 170k frames of three 96x96 views are 14 GB).
     episode = np.concatenate(parts["episode"])
-    images = np.empty((len(episode), len(model.cameras) + len(model.crops), model.image_size, model.image_size, 3),
+    images = _views([p for _, p in found], [len(e) for e in parts["episode"]], model, progress)
+    return Samples(images, np.concatenate(parts["state"]), np.concatenate(parts["actions"]),
+                   np.concatenate(parts["stop"]), token_batch(parts["instruction"], model.text_buckets),
+                   episode, fps.pop(), sorted(tasks), np.concatenate(parts["part_offset"]))
+
+
+def _views(paths: list[Path], counts: list[int], model: ModelConfig, progress: bool) -> np.ndarray:
+    """Every frame's model views (N, views, S, S, 3) uint8, filled in place: a list of per-episode arrays
+    concatenated at the end needs twice the memory (a corrector dataset's 170k frames of three 96x96 views
+    are 14 GB)."""
+    images = np.empty((sum(counts), len(model.cameras) + len(model.crops), model.image_size, model.image_size, 3),
                       np.uint8)
     at = 0
-    for (_, path), n in tqdm(list(zip(found, map(len, parts["episode"]), strict=True)), desc="load", unit="ep",
-                             disable=not progress):
+    for path, n in tqdm(list(zip(paths, counts, strict=True)), desc="load", unit="ep", disable=not progress):
         jpegs = read_images(path)
         for i in range(n):
             images[at + i] = view_images({cam: frames[i] for cam, frames in jpegs.items()}, model.cameras,
                                          model.crops, model.image_size)
         at += n
-    return Samples(images, np.concatenate(parts["state"]), np.concatenate(parts["actions"]),
-                   np.concatenate(parts["stop"]), token_batch(parts["instruction"], model.text_buckets),
-                   episode, fps.pop(), sorted(tasks), np.concatenate(parts["part_offset"]))
+    return images
+
+
+@dataclass
+class PartViews:
+    """Frames for the part head alone: views, state, token ids, the part's offset from the TCP (N, 3) m,
+    the scene of each frame."""
+
+    images: np.ndarray
+    state: np.ndarray
+    text: np.ndarray
+    part_offset: np.ndarray
+    scene: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.state)
+
+
+def load_part_views(data_dirs: list[Path], model: ModelConfig, progress: bool = True) -> PartViews:
+    found = [p for d in map(Path, data_dirs) for _, p in list_episodes(d)]
+    eps = [read_episode(p, images=False) for p in found]
+    if not eps or any(e.meta.get("kind") != PART_VIEWS_KIND for e in eps):
+        raise DataError(f"{[str(d) for d in data_dirs]}: not part views (selfvla dataset part-views)")
+    return PartViews(_views(found, [len(e) for e in eps], model, progress),
+                     np.concatenate([state_features(e.frames["tcp"], e.frames["gripper_width"]) for e in eps]),
+                     token_batch([e.meta["instruction"] for e in eps for _ in range(len(e))], model.text_buckets),
+                     np.concatenate([e.truth["component_position"] - e.frames["tcp"][:, :3] for e in eps]
+                                    ).astype(np.float32),
+                     np.concatenate([np.full(len(e), i) for i, e in enumerate(eps)]))
 
 
 def normalization(samples: Samples, index: np.ndarray) -> Normalization:
@@ -136,10 +173,15 @@ def data_hash(data_dirs: list[Path]) -> str:
 
 
 def split_episodes(samples: Samples, share: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    episodes = np.unique(samples.episode)
-    n_val = 0 if len(episodes) < 2 or share <= 0 else min(max(1, round(share * len(episodes))), len(episodes) - 1)
-    held = np.random.default_rng(seed).choice(episodes, size=n_val, replace=False)
-    val = np.isin(samples.episode, held)
+    return split_groups(samples.episode, share, seed)
+
+
+def split_groups(group: np.ndarray, share: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Train and validation frame indices, whole groups (episodes, scenes) held out."""
+    groups = np.unique(group)
+    n_val = 0 if len(groups) < 2 or share <= 0 else min(max(1, round(share * len(groups))), len(groups) - 1)
+    held = np.random.default_rng(seed).choice(groups, size=n_val, replace=False)
+    val = np.isin(group, held)
     return np.flatnonzero(~val), np.flatnonzero(val)
 
 
@@ -155,6 +197,35 @@ class _Batches:
         return (images, torch.from_numpy(self.state[idx]), torch.from_numpy(s.text[idx]),
                 torch.from_numpy(self.actions[idx]), torch.from_numpy(s.stop[idx]),
                 torch.from_numpy(s.part_offset[idx] / PART_SCALE_M))
+
+
+class _ViewBatches:
+    def __init__(self, views: PartViews, norm: Normalization):
+        self.v = views
+        self.state = (views.state - norm.state_mean) / norm.state_std
+
+    def get(self, idx: np.ndarray):
+        images = torch.from_numpy(self.v.images[idx]).permute(0, 1, 4, 2, 3).float() / 255.0
+        return (images, torch.from_numpy(self.state[idx]), torch.from_numpy(self.v.text[idx]),
+                torch.from_numpy(self.v.part_offset[idx] / PART_SCALE_M))
+
+
+def views_loss(model: CompactVLA, batch) -> torch.Tensor:
+    """L1 of the part head on part views (in units of PART_SCALE_M)."""
+    images, state, text, part = batch
+    return (model.part(model.hidden(images, state, text)) - part).abs().mean()
+
+
+@torch.no_grad()
+def evaluate_views(model: CompactVLA, batches: _ViewBatches, index: np.ndarray) -> float:
+    """Mean absolute error per axis (m) of the part head on these part views."""
+    model.eval()
+    total = 0.0
+    for start in range(0, len(index), 256):
+        idx = index[start: start + 256]
+        total += views_loss(model, batches.get(idx)).item() * len(idx)
+    model.train()
+    return round(total / len(index) * PART_SCALE_M, 5)
 
 
 def losses(model: CompactVLA, batch, stop_weight: float, stop_pos_weight: float = 1.0,
@@ -195,10 +266,11 @@ def evaluate(model: CompactVLA, batches: _Batches, index: np.ndarray, config: Tr
 
 def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: ModelConfig = ModelConfig(),
           config: TrainConfig = TrainConfig(), progress: bool = True, command: str = "",
-          init: Path | None = None) -> dict:
+          init: Path | None = None, part_views: list[Path] | None = None) -> dict:
     """``init``: a checkpoint of the same role and rate to go on from (fine-tuning on new data, e.g.
     expert takeovers): its weights, its model config and its normalisation, so what it learned keeps
-    its meaning; ``model_config`` is then unused."""
+    its meaning; ``model_config`` is then unused. ``part_views``: directories of part views
+    (:mod:`vla.data.part_views`), trained by the part head alone, beside each batch."""
     if role not in ROLES:
         raise DataError(f"role must be one of {ROLES}, not {role!r}")
     start = Checkpoint.load(init) if init is not None else None
@@ -214,6 +286,13 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
     train_idx, val_idx = split_episodes(samples, config.validation_share, config.seed)
     norm = start.norm if start is not None else normalization(samples, train_idx)
     batches = _Batches(samples, norm)
+    views = view_batches = None
+    if part_views:
+        if not model_config.part_head:
+            raise DataError("part views train the part head alone: a model with one (--part-weight > 0)")
+        views = load_part_views(part_views, model_config, progress)
+        view_batches = _ViewBatches(views, norm)
+        views_train, views_val = split_groups(views.scene, config.validation_share, config.seed)
     model = CompactVLA(model_config)
     if start is not None:
         model.load_state_dict(start.state_dict)
@@ -229,6 +308,10 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
         for step in bar:
             batch = batches.get(rng.choice(train_idx, config.batch_size))
             loss, parts = losses(model, batch, config.stop_weight, config.stop_pos_weight, config.part_weight)
+            if view_batches is not None:
+                views_l1 = views_loss(model, view_batches.get(rng.choice(views_train, config.part_views_batch)))
+                loss = loss + config.part_weight * views_l1
+                parts["views_part_m"] = views_l1.item() * PART_SCALE_M
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -239,6 +322,8 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
                        "lr": sched.get_last_lr()[0], "elapsed_s": round(time.perf_counter() - t0, 1)}
                 if len(val_idx) and ((step + 1) % (config.log_every * 10) == 0 or step + 1 == config.steps):
                     row["val"] = evaluate(model, batches, val_idx, config)
+                    if view_batches is not None and len(views_val):
+                        row["val"]["views_part_m"] = evaluate_views(model, view_batches, views_val)
                 log.write(json.dumps(row) + "\n")
                 log.flush()
                 history.append(row)
@@ -248,6 +333,7 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
             "data_hash": data_hash(data_dirs), "frames": len(samples), "train_frames": int(len(train_idx)),
             "val_frames": int(len(val_idx)), "tasks": samples.tasks, "parameters": parameter_count(model),
             "metrics": metrics, "train_seconds": round(time.perf_counter() - t0, 1), "command": command,
+            **({"part_views": [str(d) for d in part_views], "part_view_frames": len(views)} if views else {}),
             "torch": str(torch.__version__),
             **({"init": {"checkpoint": str(init), "data_hash": start.meta.get("data_hash"),
                          "data": start.meta.get("data")}} if start is not None else {})}

@@ -39,6 +39,8 @@ FRAME_KEYS = ("t", "joints", "tcp", "gripper_width", "gripper_command", "cmd_pos
               "obs_seq", "epoch")
 PRIVILEGED_NOTE = ("privileged: simulation ground truth, for data curation and evaluation only; "
                    "never a policy input")
+# meta["kind"] of episodes that are views for the part head, not demonstrations (vla/data/part_views.py)
+PART_VIEWS_KIND = "part_views"
 _EPISODE_DIR = re.compile(r"^episode_(\d{6})$")
 
 
