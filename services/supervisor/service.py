@@ -68,6 +68,9 @@ class SupervisorConfig(Frozen):
     # The planner's and the corrector's phases fail after this long without their stop token (s).
     planner_time_limit_s: float = LoopConfig.planner_time_limit_s
     corrector_time_limit_s: float = LoopConfig.corrector_time_limit_s
+    # A policy in control whose motion commands the bridge refuses without a break for this long fails
+    # the episode (s; e.g. a learned policy asking again and again for motion past a joint limit).
+    policy_refused_limit_s: float = LoopConfig.policy_refused_limit_s
     # Corrections allowed per episode.
     max_corrector_attempts: int = LoopConfig.max_corrector_attempts
     # Backend names written into reports (what the planner and corrector services run).
@@ -117,6 +120,7 @@ class SupervisorService(Service):
             episode_time_limit_s=self.config.episode_time_limit_s,
             planner_time_limit_s=self.config.planner_time_limit_s,
             corrector_time_limit_s=self.config.corrector_time_limit_s,
+            policy_refused_limit_s=self.config.policy_refused_limit_s,
             max_corrector_attempts=self.config.max_corrector_attempts))
         self.truth_log = TruthLog()
         self.carry_failure: CarryFailure | None = None  # the running episode's drawn failure (simulation)
@@ -280,6 +284,7 @@ class SupervisorService(Service):
     def _on_rejected(self, _key: str, event: CommandRejected) -> None:
         if self.machine.mode in ACTIVE:
             self.refusals.add(event)
+            self._perform(self.machine.command_refused(event.t, event.source, event.kind))
 
     # --- actions -------------------------------------------------------------------------------
 

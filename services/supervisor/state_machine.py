@@ -41,6 +41,11 @@ class LoopConfig:
     # a planner hovering a few mm off never stops, and should not use up the whole episode.
     planner_time_limit_s: float = 60.0
     corrector_time_limit_s: float = 90.0
+    # A policy in control whose motion commands the bridge refuses without a break (each refusal within
+    # ``refused_gap_s`` of the one before) for this long fails the episode (bridge clock, s): a learned
+    # policy at a joint limit asks again and again for the same refused motion, the arm holding still.
+    policy_refused_limit_s: float = 5.0
+    refused_gap_s: float = 1.0
     max_corrector_attempts: int = 2  # corrections per episode; the next correctable failure fails it
     # Services that must be alive to start, and to keep running, an episode of each kind.
     selfvla_services: tuple[str, ...] = ("robot_bridge", "planner", "skills", "corrector")
@@ -144,6 +149,7 @@ class SupervisorStateMachine:
         self.alive: set[str] = set()
         self._episodes = 0
         self._skill_run: SkillRun | None = None
+        self._refused: tuple[float, float] | None = None  # (first, last) time of the controller's refusals
 
     @property
     def controller(self) -> str | None:
@@ -259,6 +265,20 @@ class SupervisorStateMachine:
             return Transition(True, "failed", tuple(self._fail(t, why)))
         return Transition(True, "")
 
+    def command_refused(self, t: float, source: str, kind: str) -> Transition:
+        """The bridge refused a motion command of ``source`` (bridge time ``t``): a policy in control
+        refused for ``policy_refused_limit_s`` without a break fails the episode."""
+        if self.mode not in (Mode.PLANNER, Mode.CORRECTOR, Mode.E2E) or source != self.controller:
+            return Transition(True, "")
+        first = t if self._refused is None or not 0.0 <= t - self._refused[1] <= self.config.refused_gap_s \
+            else self._refused[0]
+        self._refused = (first, t)
+        stuck = t - first
+        if stuck < self.config.policy_refused_limit_s:
+            return Transition(True, "")
+        why = f"{self.mode.value} stuck: its motion commands refused for {stuck:.1f} s ({kind or 'unknown'})"
+        return Transition(True, "failed", tuple(self._fail(t, why)))
+
     def robot_fault(self, t: float, fault: str) -> Transition:
         """The robot reports it cannot move (a protective or emergency stop, a lost link): an active
         episode fails with that reason. Nothing to do between episodes (a run is refused by the bridge)."""
@@ -336,6 +356,7 @@ class SupervisorStateMachine:
 
     def _enter(self, mode: Mode, t: float, note: str = "") -> list[Action]:
         self.mode, self.epoch = mode, self.epoch + 1
+        self._refused = None
         episode_id = self.episode.episode_id if self.episode else ""
         actions: list[Action] = [Announce(mode, self.epoch, self.controller, episode_id)]
         if self.episode is not None and self.episode.t_end is None:

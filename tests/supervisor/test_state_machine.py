@@ -1,5 +1,6 @@
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 
 from schemas.messages import Mode, SkillFailure
@@ -209,6 +210,34 @@ def test_a_policy_without_its_stop_token_fails_at_its_phase_limit():
     assert sm.tick(84.0).actions == ()  # 39 s in the corrector (and 84 s over the planner's limit)
     sm.tick(86.0)
     assert sm.mode is Mode.FAILED and sm.episode.ended_because.startswith("corrector time limit")
+
+
+def test_a_policy_whose_commands_are_refused_without_a_break_fails_and_stops_the_arm():
+    config = LoopConfig(policy_refused_limit_s=5.0, refused_gap_s=1.0)
+    sm = machine(config)
+    sm.run(0.0, "cpu")
+    sm.planner_stop(20.0, sm.epoch)
+    sm.skill_failed(30.0, "full", "dropped", 2)
+    assert sm.mode is Mode.CORRECTOR
+    # refusals of others, and a run with a break longer than the gap, do not add up
+    assert sm.command_refused(31.0, "planner", "joint_limits").actions == ()
+    for t in (31.0, 32.0, 33.0):
+        assert sm.command_refused(t, "corrector", "joint_limits").actions == ()
+    for t in np.arange(34.5, 39.4, 0.8):  # 34.5 is 1.5 s after 33.0: a new run starts there
+        assert sm.command_refused(float(t), "corrector", "joint_limits").actions == ()
+    tr = sm.command_refused(39.6, "corrector", "joint_limits")  # 5.1 s of refusals, 0.8 s apart
+    assert sm.mode is Mode.FAILED and of(StopArm, tr)[0].controlled
+    assert sm.episode.ended_because.startswith("corrector stuck: its motion commands refused for 5.1 s (joint_limits)")
+    # a new phase starts its own count: refusals from the corrector's phase do not carry into the next
+    sm = machine(config)
+    sm.run(0.0, "cpu")
+    for t in (1.0, 2.0, 3.0, 4.0):
+        sm.command_refused(t, "planner", "workspace")
+    sm.planner_stop(4.5, sm.epoch)
+    assert sm.mode is Mode.SKILL
+    sm.skill_failed(5.0, "full", "dropped", 2)
+    assert sm.command_refused(5.5, "corrector", "workspace").actions == ()
+    assert sm.command_refused(6.4, "corrector", "workspace").actions == () and sm.mode is Mode.CORRECTOR
 
 
 def test_abort_is_a_controlled_stop():
