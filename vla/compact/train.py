@@ -199,7 +199,7 @@ class _Batches:
                 torch.from_numpy(s.part_offset[idx] / PART_SCALE_M))
 
 
-class _ViewBatches:
+class ViewBatches:
     def __init__(self, views: PartViews, norm: Normalization):
         self.v = views
         self.state = (views.state - norm.state_mean) / norm.state_std
@@ -217,7 +217,7 @@ def views_loss(model: CompactVLA, batch) -> torch.Tensor:
 
 
 @torch.no_grad()
-def evaluate_views(model: CompactVLA, batches: _ViewBatches, index: np.ndarray) -> float:
+def evaluate_views(model: CompactVLA, batches: ViewBatches, index: np.ndarray) -> float:
     """Mean absolute error per axis (m) of the part head on these part views."""
     model.eval()
     total = 0.0
@@ -291,7 +291,7 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
         if not model_config.part_head:
             raise DataError("part views train the part head alone: a model with one (--part-weight > 0)")
         views = load_part_views(part_views, model_config, progress)
-        view_batches = _ViewBatches(views, norm)
+        view_batches = ViewBatches(views, norm)
         views_train, views_val = split_groups(views.scene, config.validation_share, config.seed)
     model = CompactVLA(model_config)
     if start is not None:
