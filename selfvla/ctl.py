@@ -81,11 +81,24 @@ def run_command(args: argparse.Namespace) -> int:
     return 0 if reply.ok else 1
 
 
-def wait_for_report(session, cell, episode_id: str, timeout_s: float) -> EpisodeReport:
-    """Poll the supervisor until the episode's report is there."""
+def wait_for_report(session, cell, episode_id: str, timeout_s: float, poll_timeout_s: float = 5.0,
+                    unreachable_s: float = 30.0) -> EpisodeReport:
+    """Poll the supervisor until the episode's report is there. A status query it does not answer (busy
+    in a blocking request, restarting under the process manager: it keeps its reports) is asked again;
+    only ``unreachable_s`` without an answer gives up."""
     deadline = time.monotonic() + timeout_s
+    answered = time.monotonic()
     while time.monotonic() < deadline:
-        status = query(session, cell.keys.supervisor_ctl, ControlRequest(command="status"), ControlReply, 5.0)
+        try:
+            status = query(session, cell.keys.supervisor_ctl, ControlRequest(command="status"), ControlReply,
+                           poll_timeout_s)
+        except CellUnreachable as exc:
+            if time.monotonic() - answered > unreachable_s:
+                raise CellUnreachable(f"episode {episode_id}: the supervisor did not answer for "
+                                      f"{unreachable_s:.0f} s ({exc})") from None
+            time.sleep(0.25)
+            continue
+        answered = time.monotonic()
         if status.report is not None and status.report.episode_id == episode_id:
             return status.report
         time.sleep(0.25)
