@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -24,7 +23,15 @@ from tqdm import tqdm
 from vla.compact.checkpoint import Checkpoint
 from vla.compact.features import state_features, token_batch, view_images
 from vla.compact.model import PART_SCALE_M, CompactVLA, CropConfig, ModelConfig
-from vla.compact.train import ViewBatches, evaluate_views, load_part_views, split_groups, views_loss
+from vla.compact.train import (
+    PartViews,
+    ViewBatches,
+    evaluate_views,
+    load_part_views,
+    optimizer,
+    split_groups,
+    views_loss,
+)
 from vla.data.episode import PHASES, list_episodes, read_episode
 
 BANDS_M = ((0.0, 0.02), (0.02, 0.1), (0.1, 0.2), (0.2, 1.0))
@@ -51,14 +58,15 @@ def model_errors(model: CompactVLA, state_mean: np.ndarray, state_std: np.ndarra
         idx = np.flatnonzero(f["phase"] == PHASES.index("correction"))
         if not len(idx) or "component_position" not in ep.truth:
             continue
-        views = np.stack([view_images({c: ep.images[c][i] for c in ep.images}, cfg.cameras, cfg.crops,
-                                      cfg.image_size) for i in idx])
-        images = torch.from_numpy(views).permute(0, 1, 4, 2, 3).float() / 255.0
-        state = torch.from_numpy((state_features(f["tcp"][idx], f["gripper_width"][idx]) - state_mean) / state_std)
-        text = torch.from_numpy(token_batch([ep.meta["instruction"]] * len(idx), cfg.text_buckets))
+        true = (ep.truth["component_position"][idx] - f["tcp"][idx, :3]).astype(np.float32)
+        frames = PartViews(np.stack([view_images({c: ep.images[c][i] for c in ep.images}, cfg.cameras, cfg.crops,
+                                                 cfg.image_size) for i in idx]),
+                           state_features(f["tcp"][idx], f["gripper_width"][idx]),
+                           token_batch([ep.meta["instruction"]] * len(idx), cfg.text_buckets), true,
+                           np.zeros(len(idx), int))
+        images, state, text, _ = ViewBatches(frames, state_mean, state_std).get(np.arange(len(idx)))
         with torch.no_grad():
             predicted = model.part(model.hidden(images, state, text)).numpy() * PART_SCALE_M
-        true = ep.truth["component_position"][idx] - f["tcp"][idx, :3]
         rows += [(np.linalg.norm(t[:2]), np.linalg.norm(p - t)) for p, t in zip(predicted, true, strict=True)]
     return np.array(rows).reshape(-1, 2)
 
@@ -70,13 +78,11 @@ def views_only(view_dirs: list[Path], recordings: list[Path], steps: int) -> np.
     views = load_part_views(view_dirs, cfg)
     train_idx, val_idx = split_groups(views.scene, 0.05, 0)
     mean, std = views.state[train_idx].mean(0), np.maximum(views.state[train_idx].std(0), 1e-3)
-    norm = SimpleNamespace(state_mean=mean, state_std=std)
-    batches = ViewBatches(views, norm)
+    batches = ViewBatches(views, mean, std)
     torch.manual_seed(0)
     torch.set_num_threads(2)
     model = CompactVLA(cfg)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + np.cos(np.pi * min(i, steps) / steps)))
+    opt, sched = optimizer(model, lr=1e-3, weight_decay=1e-4, steps=steps)
     rng = np.random.default_rng(0)
     for _ in tqdm(range(steps), desc="part views only", unit="step"):
         loss = views_loss(model, batches.get(rng.choice(train_idx, 64)))

@@ -207,6 +207,7 @@ def drop_latency(trials: int = 20, seed: int = DROP_SEED) -> dict:
     """Drawn failure -> drop event on the robot clock over ``trials`` held-out episodes per task, and the
     monitor's wall-clock period (see the module doc)."""
     core = bench_cell("fast").section("robot_bridge", BridgeConfig).core
+    monitor = core.drop_monitor()
     config = bench_cell("fast", truth_hz=1.0 / core.dt, core={"state_hz": 1.0 / core.dt})
     runs = [(task, s) for task in ("ram", "cpu") for s in trial_seeds(seed, trials)]
     events = []
@@ -222,20 +223,21 @@ def drop_latency(trials: int = 20, seed: int = DROP_SEED) -> dict:
             truths = [codec.decode(b, GroundTruth) for _, b in tap.of("truth")]
             failed_at, part_out = drop_times(truths, drop)
             states = [codec.decode(b, RobotState) for _, b in tap.of("state")]
-            shown = None if failed_at is None else echo_shows_drop(states, drop, failed_at, core.drop_monitor())
+            shown = None if failed_at is None else echo_shows_drop(states, drop, failed_at, monitor)
             events.append({**row, "drop": drop.reason, "failure_to_event_ms": _ms(drop.t, failed_at),
                            "part_out_to_event_ms": _ms(drop.t, part_out), "echo_to_event_ms": _ms(drop.t, shown)})
     dropped = [e for e in events if e["drop"]]
+    kept = [e["final_success"] for e in events if e["drop"] is None]
+
+    def latency(name: str) -> dict:
+        return _stats([e[name] for e in dropped if e[name] is not None])
+
     return {"trials": len(runs), "seed": seed, "knock_out": "any", "drops": len(dropped),
-            "no_drop": {"final_success": sum(1 for e in events if e["drop"] is None and e["final_success"]),
-                        "not_final_success": sum(1 for e in events if e["drop"] is None and not e["final_success"])},
-            "part_out_to_event_ms": _stats([e["part_out_to_event_ms"] for e in dropped
-                                            if e["part_out_to_event_ms"] is not None]),
+            "no_drop": {"final_success": sum(kept), "not_final_success": len(kept) - sum(kept)},
+            "part_out_to_event_ms": latency("part_out_to_event_ms"),
             "before_part_out": sum(1 for e in dropped if e["part_out_to_event_ms"] is None),
-            "failure_to_event_ms": _stats([e["failure_to_event_ms"] for e in dropped
-                                           if e["failure_to_event_ms"] is not None]),
-            "echo_to_event_ms": _stats([e["echo_to_event_ms"] for e in dropped if e["echo_to_event_ms"] is not None]),
-            "bound_ms": _r((core.drop_monitor().period + core.dt) * 1e3),
+            "failure_to_event_ms": latency("failure_to_event_ms"), "echo_to_event_ms": latency("echo_to_event_ms"),
+            "bound_ms": _r((monitor.period + core.dt) * 1e3),
             "events": events, "monitor_period_ms": _monitor_period(), "target_p99_ms": 25.0}
 
 
@@ -245,8 +247,9 @@ def _failed_carry(running: LocalCell, tap: _Tap, task: str, seed: int) -> DropEv
     episode_id, _ = _start(running, task, seed, {"knock_out": "any", "split": "test"})
     deadline = time.monotonic() + EPISODE_TIMEOUT_S
     while time.monotonic() < deadline:
-        if tap.first("drop", 0.25) is not None:
-            drop = codec.decode(tap.of("drop")[0][1], DropEvent)
+        found = tap.first("drop", 0.25)
+        if found is not None:
+            drop = codec.decode(found[1], DropEvent)
             query(running.session, running.cell.keys.supervisor_ctl, ControlRequest(command="abort"), ControlReply, 5.0)
             wait_for_report(running.session, running.cell, episode_id, 120.0)
             return drop

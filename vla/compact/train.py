@@ -200,9 +200,11 @@ class _Batches:
 
 
 class ViewBatches:
-    def __init__(self, views: PartViews, norm: Normalization):
+    """Part views as the model's tensors, the state normalised with ``state_mean`` and ``state_std``."""
+
+    def __init__(self, views: PartViews, state_mean: np.ndarray, state_std: np.ndarray):
         self.v = views
-        self.state = (views.state - norm.state_mean) / norm.state_std
+        self.state = ((views.state - state_mean) / state_std).astype(np.float32)
 
     def get(self, idx: np.ndarray):
         images = torch.from_numpy(self.v.images[idx]).permute(0, 1, 4, 2, 3).float() / 255.0
@@ -226,6 +228,12 @@ def evaluate_views(model: CompactVLA, batches: ViewBatches, index: np.ndarray) -
         total += views_loss(model, batches.get(idx)).item() * len(idx)
     model.train()
     return round(total / len(index) * PART_SCALE_M, 5)
+
+
+def optimizer(model: CompactVLA, lr: float, weight_decay: float, steps: int):
+    """AdamW with a cosine decay of the learning rate to zero over ``steps``."""
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=weight_decay)
+    return opt, torch.optim.lr_scheduler.LambdaLR(opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, steps) / steps)))
 
 
 def losses(model: CompactVLA, batch, stop_weight: float, stop_pos_weight: float = 1.0,
@@ -291,14 +299,12 @@ def train(role: str, data_dirs: list[Path], out: Path, hz: float, model_config: 
         if not model_config.part_head:
             raise DataError("part views train the part head alone: a model with one (--part-weight > 0)")
         views = load_part_views(part_views, model_config, progress)
-        view_batches = ViewBatches(views, norm)
+        view_batches = ViewBatches(views, norm.state_mean, norm.state_std)
         views_train, views_val = split_groups(views.scene, config.validation_share, config.seed)
     model = CompactVLA(model_config)
     if start is not None:
         model.load_state_dict(start.state_dict)
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda i: 0.5 * (1 + math.cos(math.pi * min(i, config.steps) / config.steps)))
+    opt, sched = optimizer(model, config.lr, config.weight_decay, config.steps)
     rng = np.random.default_rng(config.seed)
     log_path = Path(out).with_suffix(".train.jsonl")
     log_path.parent.mkdir(parents=True, exist_ok=True)

@@ -36,6 +36,7 @@ TCP_HEIGHT_M = (0.03, 0.30)  # ...and this high above it
 YAW_RAD = np.deg2rad(60.0)  # tool-down yaw drawn within this of the socket's
 OPENINGS = (0.0, 0.3, 0.6, 1.0)  # gripper commands drawn per pose (0 open .. 1 closed)
 MOVE_SPEED_M_S = 0.25
+PERIOD_STEPS = 2  # physics steps per streamed target: the bridge's 4 ms control period
 REST_S = 0.1
 
 
@@ -93,7 +94,8 @@ def _component_contacts(cell: SimCell) -> int:
 def drop_part(cell: SimCell, rng: np.random.Generator, tries: int = 20) -> bool:
     """Release the part from a drawn pose clear of everything and let it settle; False if no draw was
     clear or it did not come to rest."""
-    free = int(cell.model.body_jntadr[_component_body(cell)])  # its free joint
+    body = _component_body(cell)
+    free = int(cell.model.body_jntadr[body])  # its free joint
     for _ in range(tries):
         set_free_body(cell.model, cell.data, free, _drop_pose(cell, rng))
         mujoco.mj_forward(cell.model, cell.data)
@@ -102,7 +104,7 @@ def drop_part(cell: SimCell, rng: np.random.Generator, tries: int = 20) -> bool:
     else:
         return False
     cell.step(int(round(SETTLE_S / cell.config.timestep)))
-    return free_body_at_rest(cell.model, cell.data, free) and cell.truth()["component_pose"][2] > 0.0
+    return free_body_at_rest(cell.model, cell.data, free) and body_pose(cell.data, body)[2] > 0.0
 
 
 def _tcp_target(cell: SimCell, part: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -117,12 +119,12 @@ def move_to(cell: SimCell, target: np.ndarray, speed: float = MOVE_SPEED_M_S) ->
     """A straight line to ``target`` at ``speed``, one IK target per control period as a servo stream;
     False (the arm holding where it got to) where a target is out of reach."""
     start = cell.commanded_tcp_pose()
-    period = cell.config.timestep * 2
+    period = cell.config.timestep * PERIOD_STEPS
     n = max(1, int(np.ceil(np.linalg.norm(target[:3] - start[:3]) / (speed * period))))
     for k in range(1, n + 1):
         if not cell.set_tcp_target(P.interpolate(start, target, k / n)):
             return False
-        cell.step(2)
+        cell.step(PERIOD_STEPS)
     return True
 
 
@@ -133,9 +135,9 @@ def views(cell: SimCell, task: TaskName, placement: Placement, rng: np.random.Ge
     _open_fixtures(cell, rng)
     if not drop_part(cell, rng):
         return []
-    out = []
+    out, body = [], _component_body(cell)
     for _ in range(poses):
-        part = body_pose(cell.data, _component_body(cell))[:3]
+        part = body_pose(cell.data, body)[:3]
         cell.set_gripper(float(rng.choice(OPENINGS)))
         if not move_to(cell, _tcp_target(cell, part, rng)):
             continue
@@ -144,5 +146,5 @@ def views(cell: SimCell, task: TaskName, placement: Placement, rng: np.random.Ge
                             commanded_tcp=cell.commanded_tcp_pose(), gripper_width=cell.gripper_width(),
                             gripper_command=cell.gripper_command(),
                             images={c: cell.render(c, size, size) for c in cameras},
-                            part_position=np.asarray(cell.truth()["component_pose"][:3], dtype=float)))
+                            part_position=body_pose(cell.data, body)[:3]))
     return out
